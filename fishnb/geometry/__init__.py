@@ -1,0 +1,34 @@
+"""Exact refraction geometry in JAX: cameras, flat ports, triangulation, epipolar curves.
+
+Pure JAX, no I/O.  Every function takes any leading batch shape, and marks
+what it cannot compute (rays that miss the glass, total internal reflection,
+points on the camera side of the glass) with NaN and a ``valid`` mask.
+"""
+
+from fishnb.geometry.camera import Camera, distort, pixel_to_direction, project_in_air, undistort
+from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve, epipolar_curve
+from fishnb.geometry.pinhole import fit_underwater_pinhole
+from fishnb.geometry.polynomial import project_polynomial
+from fishnb.geometry.port import FlatPort, Ray, backproject, project, refract
+from fishnb.geometry.triangulate import Triangulation, closest_point, triangulate
+
+__all__ = [
+    "Camera",
+    "EpipolarCurve",
+    "FlatPort",
+    "Ray",
+    "Triangulation",
+    "backproject",
+    "closest_point",
+    "distance_to_curve",
+    "distort",
+    "epipolar_curve",
+    "fit_underwater_pinhole",
+    "pixel_to_direction",
+    "project",
+    "project_in_air",
+    "project_polynomial",
+    "refract",
+    "triangulate",
+    "undistort",
+]

@@ -1,0 +1,92 @@
+"""Refractive epipolar curves and pixel-to-curve distances.
+
+Through a flat port the epipolar "line" of a pixel bends into a curve: the
+points of its ray in water, projected exactly into the other camera.  As in
+Gedge, Gong and Yang (2011) the curve is kept as a polyline through projected
+samples of the ray; samples are spaced uniformly in inverse depth, which
+spaces them nearly uniformly in pixels on the curve.
+"""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from fishnb.geometry.camera import Camera
+from fishnb.geometry.port import FlatPort, backproject, project
+
+DEPTH_RANGE_MM = (10.0, 1500.0)
+N_SAMPLES = 256
+
+
+class EpipolarCurve(NamedTuple):
+    """Polylines in the other image, one per source pixel.
+
+    Attributes:
+        points_px: polyline vertices, nearest depth first.
+        valid: vertex exists (ray valid and point projects).
+        depth_mm: depth behind the water-side glass surface of each vertex
+            (behind the camera centre when the source camera looks through air).
+    """
+
+    points_px: Float[Array, "*batch n 2"]
+    valid: Bool[Array, "*batch n"]
+    depth_mm: Float[Array, "n"]
+
+
+def sample_depths(depth_range_mm=DEPTH_RANGE_MM, n_samples: int = N_SAMPLES) -> Float[Array, "n"]:
+    """``n_samples`` depths, uniform in inverse depth over ``depth_range_mm``."""
+    near, far = depth_range_mm
+    return 1.0 / jnp.linspace(1.0 / near, 1.0 / far, n_samples)
+
+
+def epipolar_curve(
+    source: Camera,
+    source_port: FlatPort | None,
+    target: Camera,
+    target_port: FlatPort | None,
+    uv_px: Float[Array, "*batch 2"],
+    depth_range_mm=DEPTH_RANGE_MM,
+    n_samples: int = N_SAMPLES,
+) -> EpipolarCurve:
+    """The epipolar curve in ``target`` of each pixel of ``source``.
+
+    Depth is measured along the port normal behind the water-side glass
+    surface of the source port, over ``depth_range_mm`` (default 10-1500 mm).
+    """
+    depth = sample_depths(depth_range_mm, n_samples)
+    ray = backproject(source, source_port, jnp.asarray(uv_px, float))
+    normal = source.optical_axis_world if source_port is None else source_port.normal
+    cos = jnp.sum(ray.direction * normal, -1)
+    along = depth / cos[..., None]  # (*batch, n): ray parameter of each depth
+    p_world = ray.origin[..., None, :] + along[..., None] * ray.direction[..., None, :]
+    points, valid = project(target, target_port, p_world)
+    return EpipolarCurve(points, valid & ray.valid[..., None], depth)
+
+
+def distance_to_curve(
+    curve: EpipolarCurve, uv_px: Float[Array, "*batch 2"]
+) -> tuple[Float[Array, "*batch"], Float[Array, "*batch 2"]]:
+    """Distance from pixels to polylines, and the closest point on each.
+
+    Batch shapes broadcast: ``curve.points_px`` of shape ``(*A, n, 2)`` and
+    pixels of shape ``(*B, 2)`` give results of shape ``broadcast(A, B)``; e.g.
+    curves ``(L, 1, n, 2)`` against pixels ``(R, 2)`` give an ``L x R`` table.
+    Segments with an invalid end are ignored; a curve with no valid segment
+    gives an infinite distance.
+    """
+    start, end = curve.points_px[..., :-1, :], curve.points_px[..., 1:, :]
+    seg_valid = curve.valid[..., :-1] & curve.valid[..., 1:]
+    start = jnp.where(seg_valid[..., None], start, 0.0)
+    end = jnp.where(seg_valid[..., None], end, 0.0)
+    q = jnp.asarray(uv_px, float)[..., None, :]
+    seg = end - start
+    length2 = jnp.sum(seg * seg, -1)
+    t = jnp.sum((q - start) * seg, -1) / jnp.where(length2 > 0, length2, 1.0)
+    t = jnp.clip(t, 0.0, 1.0)
+    closest = start + t[..., None] * seg
+    d2 = jnp.where(seg_valid, jnp.sum((q - closest) ** 2, -1), jnp.inf)
+    best = jnp.argmin(d2, axis=-1)
+    distance = jnp.sqrt(jnp.take_along_axis(d2, best[..., None], -1)[..., 0])
+    point = jnp.take_along_axis(closest, best[..., None, None], -2)[..., 0, :]
+    return distance, jnp.where(jnp.isfinite(distance)[..., None], point, jnp.nan)

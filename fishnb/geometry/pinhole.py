@@ -1,0 +1,73 @@
+"""Refraction-ignorant baselines: what a plain pinhole model measures through glass.
+
+Two baselines, as people use them:
+
+* the in-air calibration used as if there were no glass (``port=None`` in
+  :func:`fishnb.geometry.triangulate.triangulate`);
+* a pinhole "calibrated under water": focal length, principal point,
+  distortion and pose fitted to the refractive camera over the working
+  volume, which is what an OpenCV calibration with a submerged board gives.
+  A flat port is not a pinhole, so a residual error remains that grows
+  towards the image corners and away from the calibrated depths.
+"""
+
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Float
+
+from fishnb.geometry.camera import Camera, project_in_air
+from fishnb.geometry.port import FlatPort, backproject
+from fishnb.geometry.rotation import matrix_to_rotvec, rotvec_to_matrix
+
+
+def working_volume_points(
+    camera: Camera, port: FlatPort, depth_range_mm=(40.0, 400.0), n_pixels=(16, 13), n_depths: int = 6
+) -> tuple[Float[Array, "m 3"], Float[Array, "m 2"]]:
+    """Water points on a pixel grid at several depths behind the glass, with their exact pixels."""
+    width, height = camera.size
+    u, v = jnp.meshgrid(jnp.linspace(0, width - 1, n_pixels[0]), jnp.linspace(0, height - 1, n_pixels[1]))
+    uv = jnp.stack([u.ravel(), v.ravel()], -1)
+    ray = backproject(camera, port, uv)
+    depths = jnp.linspace(*depth_range_mm, n_depths)
+    along = depths[:, None] / (ray.direction @ port.normal)[None, :]
+    p_world = ray.origin[None] + along[..., None] * ray.direction[None]
+    keep = jnp.broadcast_to(ray.valid, along.shape).ravel()
+    return p_world.reshape(-1, 3)[keep], jnp.broadcast_to(uv, (n_depths, *uv.shape)).reshape(-1, 2)[keep]
+
+
+def _camera_from_params(params, template: Camera) -> Camera:
+    fx, fy, cx, cy = params[:4]
+    K = jnp.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    dist = jnp.zeros(14).at[:5].set(params[4:9])
+    return Camera(K, dist, rotvec_to_matrix(params[9:12]), params[12:15], template.size, 5)
+
+
+def fit_underwater_pinhole(
+    camera: Camera, port: FlatPort, depth_range_mm=(40.0, 400.0), max_steps: int = 200
+) -> Camera:
+    """Best pinhole camera (5 distortion terms) for the refractive ``camera`` + ``port`` over a volume.
+
+    Minimises the pixel error over :func:`working_volume_points` with
+    Levenberg-Marquardt, starting from the in-air camera with its focal
+    length scaled by ``n_water / n_air`` (the paraxial effect of the port).
+    """
+    p_world, uv = working_volume_points(camera, port, depth_range_mm)
+    scale = port.n_water / port.n_air
+    K = camera.K
+    start = jnp.concatenate(
+        [
+            jnp.array([K[0, 0] * scale, K[1, 1] * scale, K[0, 2], K[1, 2]]),
+            camera.dist[:5],
+            matrix_to_rotvec(camera.R_cam_world),
+            camera.t_cam_world,
+        ]
+    )
+
+    def residuals(params, _):
+        predicted, _ = project_in_air(_camera_from_params(params, camera), p_world)
+        return (predicted - uv).ravel()
+
+    solution = optx.least_squares(
+        residuals, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10), start, max_steps=max_steps, throw=False
+    )
+    return _camera_from_params(solution.value, camera)

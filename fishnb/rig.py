@@ -1,0 +1,365 @@
+"""StereoRig: two cameras and their flat port(s), with the ``rig.json`` file format.
+
+The file format is the one in the project's design notes::
+
+    {"fishnb_rig": 1, "units": "mm",
+     "cameras": {"left":  {"K": ..., "dist": ..., "size": [w, h], "R": ..., "t": ...},
+                 "right": {..., "port": {...}}},       # optional per-camera port
+     "port": {"normal": [nx, ny, nz], "distance": 40.0, "thickness": 10.0,
+              "n_air": 1.0, "n_glass": 1.5, "n_water": 1.333}}
+
+The world frame is the left camera's frame.  Keys fishnb does not know are
+kept and written back on save.  OpenCV stereo calibrations (FileStorage YAML
+or XML with ``M1 D1 M2 D2 R T``) are read by :func:`load_opencv`, with the
+port values given separately.
+"""
+
+import json
+import math
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fishnb.errors import FishnbInputError
+from fishnb.geometry import camera as camera_model
+from fishnb.geometry.camera import Camera
+from fishnb.geometry.epipolar import DEPTH_RANGE_MM, N_SAMPLES, EpipolarCurve, epipolar_curve
+from fishnb.geometry.port import FlatPort, camera_glass_distance, project
+from fishnb.geometry.triangulate import Triangulation, triangulate
+
+FORMAT_VERSION = 1
+PORT_FIELDS = ("normal", "distance", "thickness", "n_air", "n_glass", "n_water")
+PORT_DEFAULTS = {"n_air": 1.0, "n_glass": 1.5, "n_water": 1.333}
+
+
+class Extra(Mapping):
+    """Read-only, hashable view of the keys of a rig file that fishnb does not interpret."""
+
+    def __init__(self, values: Mapping | None = None):
+        self._values = json.loads(json.dumps(dict(values or {})))
+        self._key = json.dumps(self._values, sort_keys=True)
+
+    def __getitem__(self, key):
+        return self._values[key]
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self):
+        return len(self._values)
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, Extra) and self._key == other._key
+
+    def as_dict(self) -> dict:
+        return json.loads(self._key)
+
+
+class StereoRig(eqx.Module):
+    """Two cameras (world frame = left camera) and the port each looks through.
+
+    ``port_left`` / ``port_right`` are None for a camera in air (an in-air
+    calibration, or the refraction-ignorant baseline).
+    """
+
+    left: Camera
+    right: Camera
+    port_left: FlatPort | None
+    port_right: FlatPort | None
+    extra: Extra = eqx.field(static=True, default_factory=Extra)
+
+    @property
+    def port(self) -> FlatPort | None:
+        """The left camera's port (the shared one unless the right camera overrides it)."""
+        return self.port_left
+
+    @property
+    def baseline_mm(self) -> float:
+        return float(jnp.linalg.norm(self.right.centre_world - self.left.centre_world))
+
+    def view(self, side: str) -> tuple[Camera, FlatPort | None]:
+        """``(camera, port)`` of ``"left"`` or ``"right"``."""
+        if side == "left":
+            return self.left, self.port_left
+        if side == "right":
+            return self.right, self.port_right
+        raise ValueError(f"side must be 'left' or 'right', not {side!r}")
+
+    def in_air(self) -> "StereoRig":
+        """The same cameras with the glass ignored (the pinhole baseline)."""
+        return StereoRig(self.left, self.right, None, None, self.extra)
+
+    def with_port(self, **changes) -> "StereoRig":
+        """A copy with port fields replaced on both ports, e.g. ``rig.with_port(distance=42.0)``."""
+        def changed(port):
+            if port is None:
+                return None
+            fields = {name: changes.get(name, getattr(port, name)) for name in PORT_FIELDS}
+            return FlatPort.create(**fields)
+
+        return StereoRig(self.left, self.right, changed(self.port_left), changed(self.port_right), self.extra)
+
+    def with_extra(self, **values) -> "StereoRig":
+        return StereoRig(self.left, self.right, self.port_left, self.port_right, Extra({**self.extra, **values}))
+
+    def project(self, p_world):
+        """Exact pixels of world points in both images: ``(uv_left, uv_right, valid_left, valid_right)``."""
+        return _project_both(self, jnp.asarray(p_world, float))
+
+    def triangulate(self, uv_left, uv_right, refine: bool = False) -> Triangulation:
+        """Triangulate pixel pairs through the ports (see :func:`fishnb.geometry.triangulate`)."""
+        return _triangulate(self, jnp.asarray(uv_left, float), jnp.asarray(uv_right, float), refine)
+
+    def epipolar_curve(self, uv_px, source: str = "left", depth_range_mm=DEPTH_RANGE_MM, n_samples: int = N_SAMPLES) -> EpipolarCurve:
+        """Epipolar curves in the other image of pixels of ``source``."""
+        target = "right" if source == "left" else "left"
+        return _epipolar(self, source, target, jnp.asarray(uv_px, float), tuple(depth_range_mm), n_samples)
+
+
+@eqx.filter_jit
+def _project_both(rig: StereoRig, p_world):
+    uv_left, valid_left = project(rig.left, rig.port_left, p_world)
+    uv_right, valid_right = project(rig.right, rig.port_right, p_world)
+    return uv_left, uv_right, valid_left, valid_right
+
+
+@eqx.filter_jit
+def _triangulate(rig: StereoRig, uv_left, uv_right, refine):
+    return triangulate(rig.left, rig.port_left, rig.right, rig.port_right, uv_left, uv_right, refine=refine)
+
+
+@eqx.filter_jit
+def _epipolar(rig: StereoRig, source, target, uv_px, depth_range_mm, n_samples):
+    return epipolar_curve(*rig.view(source), *rig.view(target), uv_px, depth_range_mm, n_samples)
+
+
+# ---------------------------------------------------------------- validation
+
+
+def _matrix(value, shape, where: str) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise FishnbInputError(f"{where} must be numbers of shape {shape}, got {value!r}") from None
+    if array.shape != shape:
+        raise FishnbInputError(f"{where} must have shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise FishnbInputError(f"{where} contains NaN or infinite values")
+    return array
+
+
+def _rotation(value, where: str) -> np.ndarray:
+    R = _matrix(value, (3, 3), where)
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise FishnbInputError(
+            f"{where} is not a rotation matrix (R R^T = I and det R = +1 fail by more than 1e-6); "
+            "if it came from MATLAB, transpose it"
+        )
+    return R
+
+
+def _camera(entry, where: str) -> Camera:
+    if not isinstance(entry, Mapping):
+        raise FishnbInputError(f"{where} must be an object with K, dist, size, R, t")
+    for field in ("K", "dist", "size"):
+        if field not in entry:
+            raise FishnbInputError(f"{where} has no {field!r}")
+    K = _matrix(entry["K"], (3, 3), f"{where}.K")
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1 or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0:
+        raise FishnbInputError(f"{where}.K must be [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0")
+    dist = np.asarray(entry["dist"], dtype=float).ravel()
+    if dist.size not in camera_model.DIST_LENGTHS:
+        raise FishnbInputError(f"{where}.dist has {dist.size} coefficients; OpenCV uses 4, 5, 8, 12 or 14")
+    size = _matrix(entry["size"], (2,), f"{where}.size")
+    if np.any(size <= 0) or np.any(size != np.round(size)):
+        raise FishnbInputError(f"{where}.size must be [width, height] in whole pixels")
+    R = _rotation(entry.get("R", np.eye(3)), f"{where}.R")
+    t = _matrix(entry.get("t", np.zeros(3)), (3,), f"{where}.t")
+    return Camera.create(K, dist, R, t, tuple(int(s) for s in size))
+
+
+def _port(entry, where: str) -> FlatPort:
+    if not isinstance(entry, Mapping):
+        raise FishnbInputError(f"{where} must be an object with {', '.join(PORT_FIELDS)}")
+    values = {**PORT_DEFAULTS, **entry}
+    for field in ("normal", "distance", "thickness"):
+        if field not in values:
+            raise FishnbInputError(f"{where} has no {field!r}")
+    normal = _matrix(values["normal"], (3,), f"{where}.normal")
+    norm = float(np.linalg.norm(normal))
+    if norm == 0:
+        raise FishnbInputError(f"{where}.normal is the zero vector")
+    if abs(norm - 1.0) > 1e-9:
+        warnings.warn(f"{where}.normal has length {norm:.6g}; normalising it", stacklevel=3)
+        normal = normal / norm
+    scalars = {}
+    for field in PORT_FIELDS[1:]:
+        try:
+            scalars[field] = float(values[field])
+        except (TypeError, ValueError):
+            raise FishnbInputError(f"{where}.{field} must be a number, got {values[field]!r}") from None
+        if not math.isfinite(scalars[field]):
+            raise FishnbInputError(f"{where}.{field} must be finite")
+    if scalars["thickness"] < 0:
+        raise FishnbInputError(f"{where}.thickness must be >= 0 mm, got {scalars['thickness']}")
+    if not scalars["n_air"] <= min(scalars["n_glass"], scalars["n_water"]):
+        raise FishnbInputError(f"{where}: n_glass and n_water must be at least n_air")
+    return FlatPort.create(normal, **scalars)
+
+
+def _check_air_side(rig: StereoRig, where: str) -> None:
+    for side in ("left", "right"):
+        camera, port = rig.view(side)
+        if port is not None:
+            gap = float(camera_glass_distance(camera, port))
+            if gap <= 0:
+                raise FishnbInputError(
+                    f"{where}: the {side} camera is {-gap:.3g} mm on the water side of the glass "
+                    "(port.distance must exceed normal . camera centre; the normal points from the cameras into the water)"
+                )
+
+
+def rig_from_dict(data: Mapping, where: str = "rig") -> StereoRig:
+    """Build and check a rig from the parsed JSON of a ``rig.json``; ``where`` names it in errors."""
+    if not isinstance(data, Mapping):
+        raise FishnbInputError(f"{where}: expected a JSON object")
+    version = data.get("fishnb_rig")
+    if version != FORMAT_VERSION:
+        raise FishnbInputError(f"{where}: 'fishnb_rig' must be {FORMAT_VERSION} (got {version!r}); is this a fishnb rig file?")
+    if data.get("units", "mm") != "mm":
+        raise FishnbInputError(f"{where}: units must be 'mm', got {data['units']!r}")
+    cameras = data.get("cameras")
+    if not isinstance(cameras, Mapping) or not {"left", "right"} <= set(cameras):
+        raise FishnbInputError(f"{where}: 'cameras' must hold 'left' and 'right'")
+    left = _camera(cameras["left"], f"{where}: cameras.left")
+    right = _camera(cameras["right"], f"{where}: cameras.right")
+    shared = _port(data["port"], f"{where}: port") if data.get("port") is not None else None
+    ports = []
+    for side in ("left", "right"):
+        override = cameras[side].get("port")
+        ports.append(_port(override, f"{where}: cameras.{side}.port") if override is not None else shared)
+    known = {"fishnb_rig", "units", "cameras", "port"}
+    extra = {key: value for key, value in data.items() if key not in known}
+    camera_extra = {
+        side: {k: v for k, v in cameras[side].items() if k not in {"K", "dist", "size", "R", "t", "port"}}
+        for side in ("left", "right")
+    }
+    if any(camera_extra.values()):
+        extra["_camera_extra"] = camera_extra
+    rig = StereoRig(left, right, ports[0], ports[1], Extra(extra))
+    _check_air_side(rig, where)
+    return rig
+
+
+def load_rig(path: str | Path) -> StereoRig:
+    """Read a ``rig.json`` (or an OpenCV calibration, see :func:`load_opencv`, by its suffix)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FishnbInputError(f"{path}: no such rig file")
+    if path.suffix.lower() in (".yml", ".yaml", ".xml"):
+        return load_opencv(path)
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise FishnbInputError(f"{path}: not valid JSON ({err})") from None
+    return rig_from_dict(data, str(path))
+
+
+def _list(array) -> list:
+    return np.asarray(array, dtype=float).tolist()
+
+
+def _port_dict(port: FlatPort) -> dict:
+    return {"normal": _list(port.normal), **{name: float(getattr(port, name)) for name in PORT_FIELDS[1:]}}
+
+
+def _camera_dict(camera: Camera) -> dict:
+    return {
+        "K": _list(camera.K),
+        "dist": _list(camera.dist_coefficients()),
+        "size": list(camera.size),
+        "R": _list(camera.R_cam_world),
+        "t": _list(camera.t_cam_world),
+    }
+
+
+def rig_to_dict(rig: StereoRig) -> dict:
+    """The JSON object of a rig (inverse of :func:`rig_from_dict`)."""
+    extra = rig.extra.as_dict()
+    camera_extra = extra.pop("_camera_extra", {})
+    cameras = {side: {**_camera_dict(getattr(rig, side)), **camera_extra.get(side, {})} for side in ("left", "right")}
+    data = {"fishnb_rig": FORMAT_VERSION, "units": "mm", "cameras": cameras}
+    if rig.port_left is not None:
+        data["port"] = _port_dict(rig.port_left)
+    if rig.port_right is not None and (rig.port_left is None or _port_dict(rig.port_right) != data["port"]):
+        cameras["right"]["port"] = _port_dict(rig.port_right)
+    if rig.port_left is None and rig.port_right is not None:
+        data.pop("port", None)
+    return {**data, **extra}
+
+
+def save_rig(rig: StereoRig, path: str | Path) -> None:
+    """Write ``rig.json`` (full float precision, extra keys preserved)."""
+    Path(path).write_text(json.dumps(rig_to_dict(rig), indent=2) + "\n")
+
+
+# ---------------------------------------------------------------- OpenCV
+
+
+def load_opencv(path: str | Path, port: Mapping | None = None, image_size=None) -> StereoRig:
+    """Read an OpenCV FileStorage stereo calibration (``M1 D1 M2 D2 R T``; YAML or XML).
+
+    ``port`` gives the flat-port values (``normal``, ``distance``,
+    ``thickness`` and optionally the indices), which OpenCV does not know;
+    without it the rig is in air.  The image size is read from
+    ``image_width``/``image_height`` or ``imageSize`` when present, else taken
+    from ``image_size`` or twice the principal point.
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise FishnbInputError(f"{path}: no such calibration file")
+    storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    if not storage.isOpened():
+        raise FishnbInputError(f"{path}: OpenCV cannot read it as FileStorage YAML/XML")
+    try:
+        values = {}
+        for key in ("M1", "D1", "M2", "D2", "R", "T"):
+            node = storage.getNode(key)
+            if node.empty():
+                raise FishnbInputError(f"{path}: no {key!r} (an OpenCV stereo calibration has M1, D1, M2, D2, R, T)")
+            values[key] = node.mat()
+            if values[key] is None:
+                raise FishnbInputError(f"{path}: {key!r} is not a matrix")
+        size = image_size
+        for w_key, h_key in (("image_width", "image_height"), ("width", "height")):
+            w, h = storage.getNode(w_key), storage.getNode(h_key)
+            if size is None and not w.empty() and not h.empty():
+                size = (int(w.real()), int(h.real()))
+        node = storage.getNode("imageSize")
+        if size is None and not node.empty():
+            size = tuple(int(v) for v in np.asarray(node.mat()).ravel()[:2])
+    finally:
+        storage.release()
+    if size is None:
+        size = (round(2 * values["M1"][0, 2] + 1), round(2 * values["M1"][1, 2] + 1))
+    data = {
+        "fishnb_rig": FORMAT_VERSION,
+        "units": "mm",
+        "cameras": {
+            "left": {"K": values["M1"], "dist": values["D1"].ravel(), "size": size},
+            "right": {"K": values["M2"], "dist": values["D2"].ravel(), "size": size, "R": values["R"], "t": values["T"].ravel()},
+        },
+        "port": port,
+    }
+    data = jax.tree_util.tree_map(lambda v: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v, data)
+    return rig_from_dict(data, str(path))

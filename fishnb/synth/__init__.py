@@ -1,0 +1,1 @@
+"""Synthetic aquarium: rigs, fish, scenes with exact refraction, ground truth."""
