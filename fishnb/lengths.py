@@ -56,6 +56,9 @@ def check_keypoints(table: pd.DataFrame, where: str, keypoint_names=KEYPOINTS) -
             f"{where}, line {line[i]}, column keypoint: {table['keypoint'][i]!r} is not one of {', '.join(keypoint_names)}"
         )
     for column in PIXEL_COLUMNS:
+        if pd.api.types.is_numeric_dtype(table[column]):  # tables built in memory (format readers) carry NaN as missing
+            table[column] = table[column].astype(float)
+            continue
         text = table[column].astype(str).str.strip()
         values = pd.to_numeric(text.where(text != "", np.nan), errors="coerce")
         bad = values.isna() & text.ne("") & text.str.lower().ne("nan")
@@ -108,7 +111,7 @@ def _fish_row(fish, names, points, errors, valid, seen, keypoint_names) -> dict:
         if where.size == 0 or not seen[where[0]]:
             reasons.append(f"no {end} keypoint")
         elif not valid[where[0]]:
-            reasons.append(f"{end}: the two rays do not meet in the water (check the left/right pixels and the rig)")
+            reasons.append(f"{end}: the two rays do not meet in front of both cameras (in the water; check the left/right pixels and the rig)")
     if reasons:
         row.update(length_mm=np.nan, reason="; ".join(reasons))
     else:
@@ -116,3 +119,48 @@ def _fish_row(fish, names, points, errors, valid, seen, keypoint_names) -> dict:
         b = points[np.flatnonzero(names == LENGTH_TO)[0]]
         row.update(length_mm=float(np.linalg.norm(a - b)), reason="")
     return row
+
+
+def length_errors_by_depth(
+    true_rig,
+    measuring_rig,
+    depths_mm=(50.0, 100.0, 200.0, 300.0, 400.0),
+    length_mm: float = 50.0,
+    n_fish: int = 200,
+    max_tilt_deg: float = 45.0,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """Length error of ``measuring_rig`` on fish imaged by ``true_rig``, per depth behind the glass.
+
+    At each depth, ``n_fish`` straight fish of ``length_mm`` are placed over
+    the left camera's field of view (mouth at that depth, body tilted up to
+    ``max_tilt_deg`` out of the glass plane); their exact pixels in
+    ``true_rig`` are triangulated with ``measuring_rig`` (the in-air
+    calibration, a fitted pinhole, a rig with a calibration error ...).
+    Returns one row per fish that both rigs see: ``depth_mm``, ``error_mm``
+    (measured minus true) and ``error_pct``.
+    """
+    rng = np.random.default_rng(seed)
+    camera, port = true_rig.view("left")
+    normal = np.asarray(port.normal) if port is not None else np.asarray(camera.optical_axis_world)
+    glass = float(port.distance + port.thickness) if port is not None else 0.0
+    e1 = np.cross(normal, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    rows = []
+    for depth in depths_mm:
+        # Over the central 80 % of a pinhole-in-water field of view at that depth.
+        half_width = 0.4 * camera.size[0] / float(camera.K[0, 0]) * (glass + depth) * float(port.n_air / port.n_water if port is not None else 1.0)
+        offsets = rng.uniform(-half_width, half_width, (n_fish, 2))
+        mouth = (glass + depth) * normal + offsets[:, :1] * e1 + offsets[:, 1:] * e2 * 0.8
+        azimuth = rng.uniform(0, 2 * np.pi, n_fish)
+        tilt = np.deg2rad(rng.uniform(-max_tilt_deg, max_tilt_deg, n_fish))
+        direction = np.cos(tilt)[:, None] * (np.cos(azimuth)[:, None] * e1 + np.sin(azimuth)[:, None] * e2) + np.sin(tilt)[:, None] * normal
+        tail = mouth + length_mm * direction
+        points = np.stack([mouth, tail], axis=1)
+        uv_left, uv_right, ok_left, ok_right = (np.asarray(a) for a in true_rig.project(points))
+        measured = np.asarray(measuring_rig.triangulate(uv_left, uv_right).p_world)
+        ok = (ok_left & ok_right).all(axis=1) & np.isfinite(measured).all(axis=(1, 2))
+        error = np.linalg.norm(measured[:, 0] - measured[:, 1], axis=-1) - length_mm
+        rows.append(pd.DataFrame({"depth_mm": depth, "error_mm": error[ok], "error_pct": 100 * error[ok] / length_mm}))
+    return pd.concat(rows, ignore_index=True)

@@ -10,8 +10,8 @@ The file format is the one in the project's design notes::
 
 The world frame is the left camera's frame.  Keys fishnb does not know are
 kept and written back on save.  OpenCV stereo calibrations (FileStorage YAML
-or XML with ``M1 D1 M2 D2 R T``) are read by :func:`load_opencv`, with the
-port values given separately.
+or XML with ``M1 D1 M2 D2 R T``) are read and written by
+:mod:`fishnb.formats.opencv` (``fishnb.rig.load_opencv`` still names the reader).
 """
 
 import json
@@ -21,7 +21,6 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -265,6 +264,8 @@ def load_rig(path: str | Path) -> StereoRig:
     if not path.is_file():
         raise FishnbInputError(f"{path}: no such rig file")
     if path.suffix.lower() in (".yml", ".yaml", ".xml"):
+        from fishnb.formats.opencv import load_opencv
+
         return load_opencv(path)
     try:
         data = json.loads(path.read_text())
@@ -314,52 +315,11 @@ def save_rig(rig: StereoRig, path: str | Path) -> None:
 # ---------------------------------------------------------------- OpenCV
 
 
-def load_opencv(path: str | Path, port: Mapping | None = None, image_size=None) -> StereoRig:
-    """Read an OpenCV FileStorage stereo calibration (``M1 D1 M2 D2 R T``; YAML or XML).
+def __getattr__(name):
+    # load_opencv lives with the other formats (fishnb.formats.opencv), which
+    # import this module; importing it lazily keeps fishnb.rig.load_opencv.
+    if name == "load_opencv":
+        from fishnb.formats.opencv import load_opencv
 
-    ``port`` gives the flat-port values (``normal``, ``distance``,
-    ``thickness`` and optionally the indices), which OpenCV does not know;
-    without it the rig is in air.  The image size is read from
-    ``image_width``/``image_height`` or ``imageSize`` when present, else taken
-    from ``image_size`` or twice the principal point.
-    """
-    import cv2
-
-    path = Path(path)
-    if not path.is_file():
-        raise FishnbInputError(f"{path}: no such calibration file")
-    storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    if not storage.isOpened():
-        raise FishnbInputError(f"{path}: OpenCV cannot read it as FileStorage YAML/XML")
-    try:
-        values = {}
-        for key in ("M1", "D1", "M2", "D2", "R", "T"):
-            node = storage.getNode(key)
-            if node.empty():
-                raise FishnbInputError(f"{path}: no {key!r} (an OpenCV stereo calibration has M1, D1, M2, D2, R, T)")
-            values[key] = node.mat()
-            if values[key] is None:
-                raise FishnbInputError(f"{path}: {key!r} is not a matrix")
-        size = image_size
-        for w_key, h_key in (("image_width", "image_height"), ("width", "height")):
-            w, h = storage.getNode(w_key), storage.getNode(h_key)
-            if size is None and not w.empty() and not h.empty():
-                size = (int(w.real()), int(h.real()))
-        node = storage.getNode("imageSize")
-        if size is None and not node.empty():
-            size = tuple(int(v) for v in np.asarray(node.mat()).ravel()[:2])
-    finally:
-        storage.release()
-    if size is None:
-        size = (round(2 * values["M1"][0, 2] + 1), round(2 * values["M1"][1, 2] + 1))
-    data = {
-        "fishnb_rig": FORMAT_VERSION,
-        "units": "mm",
-        "cameras": {
-            "left": {"K": values["M1"], "dist": values["D1"].ravel(), "size": size},
-            "right": {"K": values["M2"], "dist": values["D2"].ravel(), "size": size, "R": values["R"], "t": values["T"].ravel()},
-        },
-        "port": port,
-    }
-    data = jax.tree_util.tree_map(lambda v: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v, data)
-    return rig_from_dict(data, str(path))
+        return load_opencv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -184,10 +184,14 @@ def direction_to_pixel(camera: Camera, d_world: Float[Array, "*batch 3"]) -> tup
     Invalid when the direction points backwards or lies beyond the fold of the
     lens distortion (:func:`fold_radius`).
     """
-    d_cam = d_world @ camera.R_cam_world.T
-    in_front = d_cam[..., 2] > 0
-    z = jnp.where(in_front, d_cam[..., 2], 1.0)
-    xy = d_cam[..., :2] / z[..., None]
+    R = camera.R_cam_world
+    # Written out per component: XLA vectorises these over the batch far
+    # better than a matrix product with a minor axis of 3.
+    d = [d_world[..., i] for i in range(3)]
+    x_cam, y_cam, z_cam = (R[k, 0] * d[0] + R[k, 1] * d[1] + R[k, 2] * d[2] for k in range(3))
+    in_front = z_cam > 0
+    z = jnp.where(in_front, z_cam, 1.0)
+    xy = jnp.stack([x_cam / z, y_cam / z], axis=-1)
     valid = in_front & (jnp.sum(xy * xy, -1) < fold_radius(camera.dist) ** 2)
     uv = normalised_to_pixel(camera, xy)
     return jnp.where(valid[..., None], uv, jnp.nan), valid

@@ -4,7 +4,10 @@ Through a flat port the epipolar "line" of a pixel bends into a curve: the
 points of its ray in water, projected exactly into the other camera.  As in
 Gedge, Gong and Yang (2011) the curve is kept as a polyline through projected
 samples of the ray; samples are spaced uniformly in inverse depth, which
-spaces them nearly uniformly in pixels on the curve.
+spaces them nearly uniformly in pixels on the curve.  With the default 512
+samples over 10-1500 mm the chords stay within about 0.1 px of the exact
+curve for rigs like the paper's - far below the 5 px band of the keypoint
+refinement.
 """
 
 from typing import NamedTuple
@@ -16,7 +19,7 @@ from fishnb.geometry.camera import Camera
 from fishnb.geometry.port import FlatPort, backproject, project
 
 DEPTH_RANGE_MM = (10.0, 1500.0)
-N_SAMPLES = 256
+N_SAMPLES = 512
 
 
 class EpipolarCurve(NamedTuple):

@@ -11,6 +11,7 @@ Two baselines, as people use them:
   towards the image corners and away from the calibrated depths.
 """
 
+import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Float
@@ -22,8 +23,8 @@ from fishnb.geometry.rotation import matrix_to_rotvec, rotvec_to_matrix
 
 def working_volume_points(
     camera: Camera, port: FlatPort, depth_range_mm=(40.0, 400.0), n_pixels=(16, 13), n_depths: int = 6
-) -> tuple[Float[Array, "m 3"], Float[Array, "m 2"]]:
-    """Water points on a pixel grid at several depths behind the glass, with their exact pixels."""
+) -> tuple[Float[Array, "m 3"], Float[Array, "m 2"], Array]:
+    """Water points on a pixel grid at several depths behind the glass, their exact pixels and a validity mask."""
     width, height = camera.size
     u, v = jnp.meshgrid(jnp.linspace(0, width - 1, n_pixels[0]), jnp.linspace(0, height - 1, n_pixels[1]))
     uv = jnp.stack([u.ravel(), v.ravel()], -1)
@@ -31,8 +32,8 @@ def working_volume_points(
     depths = jnp.linspace(*depth_range_mm, n_depths)
     along = depths[:, None] / (ray.direction @ port.normal)[None, :]
     p_world = ray.origin[None] + along[..., None] * ray.direction[None]
-    keep = jnp.broadcast_to(ray.valid, along.shape).ravel()
-    return p_world.reshape(-1, 3)[keep], jnp.broadcast_to(uv, (n_depths, *uv.shape)).reshape(-1, 2)[keep]
+    valid = jnp.broadcast_to(ray.valid, along.shape).ravel()
+    return p_world.reshape(-1, 3), jnp.broadcast_to(uv, (n_depths, *uv.shape)).reshape(-1, 2), valid
 
 
 def _camera_from_params(params, template: Camera) -> Camera:
@@ -42,6 +43,7 @@ def _camera_from_params(params, template: Camera) -> Camera:
     return Camera(K, dist, rotvec_to_matrix(params[9:12]), params[12:15], template.size, 5)
 
 
+@eqx.filter_jit
 def fit_underwater_pinhole(
     camera: Camera, port: FlatPort, depth_range_mm=(40.0, 400.0), max_steps: int = 200
 ) -> Camera:
@@ -51,7 +53,8 @@ def fit_underwater_pinhole(
     Levenberg-Marquardt, starting from the in-air camera with its focal
     length scaled by ``n_water / n_air`` (the paraxial effect of the port).
     """
-    p_world, uv = working_volume_points(camera, port, depth_range_mm)
+    p_world, uv, valid = working_volume_points(camera, port, depth_range_mm)
+    p_world = jnp.where(valid[:, None], p_world, p_world[0])
     scale = port.n_water / port.n_air
     K = camera.K
     start = jnp.concatenate(
@@ -65,7 +68,7 @@ def fit_underwater_pinhole(
 
     def residuals(params, _):
         predicted, _ = project_in_air(_camera_from_params(params, camera), p_world)
-        return (predicted - uv).ravel()
+        return jnp.where(valid[:, None], predicted - uv, 0.0).ravel()
 
     solution = optx.least_squares(
         residuals, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10), start, max_steps=max_steps, throw=False

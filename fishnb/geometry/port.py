@@ -139,7 +139,8 @@ class IncidencePlane(NamedTuple):
 def incidence_plane(camera: Camera, port: FlatPort, p_world: Float[Array, "*batch 3"]) -> IncidencePlane:
     """Decompose points into depth along the normal and radial offset from the camera's normal line."""
     v = p_world - camera.centre_world
-    along = v @ port.normal
+    n = port.normal
+    along = v[..., 0] * n[0] + v[..., 1] * n[1] + v[..., 2] * n[2]
     h_air = camera_glass_distance(camera, port)
     h_water = along - h_air - port.thickness
     offset = v - along[..., None] * port.normal
@@ -149,28 +150,25 @@ def incidence_plane(camera: Camera, port: FlatPort, p_world: Float[Array, "*batc
     return IncidencePlane(jnp.broadcast_to(h_air, h_water.shape), h_water, radial, radial_dir, valid)
 
 
-def _layer_terms(port: FlatPort):
-    """``(mu_i, 1 - mu_i^2)`` for glass and water."""
-    mu = jnp.stack([port.n_air / port.n_glass, port.n_air / port.n_water])
-    return mu, 1.0 - mu**2
-
-
 def solve_air_slope(port: FlatPort, plane: IncidencePlane, steps: int = NEWTON_STEPS) -> Float[Array, "*batch"]:
     """``x = tan(theta_air)`` of the ray that reaches the point, by Newton from ``x = 0``."""
-    mu, a = _layer_terms(port)
-    h = jnp.stack([jnp.broadcast_to(port.thickness, plane.h_water.shape), plane.h_water], axis=-1)
+    mu_glass, mu_water = port.n_air / port.n_glass, port.n_air / port.n_water
+    a_glass, a_water = 1.0 - mu_glass**2, 1.0 - mu_water**2
     # Invalid points get harmless values so that no NaN reaches a gradient.
-    h = jnp.where(plane.valid[..., None], h, 1.0)
     h_air = jnp.where(plane.valid, plane.h_air, 1.0)
+    h_water = jnp.where(plane.valid, plane.h_water, 1.0)
     radial = jnp.where(plane.valid, plane.radial_mm, 0.0)
+    c_glass, c_water = port.thickness * mu_glass, h_water * mu_water
 
-    def step(x, _):
-        q = 1.0 + a * (x * x)[..., None]
-        f = h_air * x + jnp.sum(h * mu * x[..., None] / jnp.sqrt(q), axis=-1) - radial
-        df = h_air + jnp.sum(h * mu / (q * jnp.sqrt(q)), axis=-1)
-        return x - f / df, None
-
-    x, _ = jax.lax.scan(step, jnp.zeros_like(radial), None, length=steps)
+    x = jnp.zeros_like(radial)
+    for _ in range(steps):  # unrolled: XLA fuses all steps into one loop over the points
+        # Each layer adds c x / sqrt(q) to f and c / q^(3/2) to f'.
+        x2 = x * x
+        inv_glass = jax.lax.rsqrt(1.0 + a_glass * x2)
+        inv_water = jax.lax.rsqrt(1.0 + a_water * x2)
+        f = x * (h_air + c_glass * inv_glass + c_water * inv_water) - radial
+        df = h_air + c_glass * inv_glass**3 + c_water * inv_water**3
+        x = x - f / df
     return x
 
 

@@ -13,7 +13,7 @@ from fishnb.keypoints import KEYPOINTS
 # (along the body, towards the back) as fractions of the length.
 BODY_FRACTIONS = {
     "mouth": (0.0, 0.0),
-    "eye": (0.07, 0.03),
+    "eye": (0.075, 0.022),
     "dorsal_fin": (0.62, 0.09),
     "ventral_fin": (0.42, -0.08),
     "caudal_fin": (1.0, 0.0),

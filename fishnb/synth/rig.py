@@ -22,8 +22,22 @@ def _camera(rng, size, R, t, distortion: bool) -> Camera:
     elif rng is None:
         dist = [-0.11, 0.09, 0.0, 0.0, -0.02]
     else:
-        dist = [rng.uniform(-0.2, -0.05), rng.uniform(0.0, 0.15), rng.normal(0, 5e-4), rng.normal(0, 5e-4), rng.uniform(-0.05, 0.0)]
+        dist = _random_distortion(rng, corner_radius=np.hypot(size[0], size[1]) / (2 * f))
     return Camera.create(K, dist, R, t, size)
+
+
+def _random_distortion(rng, corner_radius: float) -> list[float]:
+    """Barrel distortion of a 6 mm machine-vision lens, monotone well beyond the image corners.
+
+    Draws are repeated until the radial polynomial is still increasing at 1.5x the
+    corner radius, so that every pixel has exactly one ray.
+    """
+    while True:
+        k1, k2, k3 = rng.uniform(-0.2, -0.05), rng.uniform(0.0, 0.15), rng.uniform(-0.03, 0.0)
+        r = np.linspace(0.0, 1.5 * corner_radius * 1.3, 400)
+        g = r * (1 + k1 * r**2 + k2 * r**4 + k3 * r**6)
+        if np.all(np.diff(g) > 0):
+            return [k1, k2, rng.normal(0, 5e-4), rng.normal(0, 5e-4), k3]
 
 
 def paper_rig(baseline_mm: float = 100.0, distance_mm: float = 40.0, thickness_mm: float = 10.0, size=SENSOR_SIZE) -> StereoRig:
@@ -68,3 +82,21 @@ def random_rig(
     left = _camera(rng, size, np.eye(3), np.zeros(3), distortion)
     right = _camera(rng, size, R_right, t_right, distortion)
     return StereoRig(left, right, port, port)
+
+
+def scaled_rig(rig: StereoRig, size) -> StereoRig:
+    """The same rig with both sensors resampled to ``size = (width, height)`` (same field of view).
+
+    Pixel edges scale, so a principal point ``c`` becomes ``(c + 0.5) s - 0.5``;
+    distortion acts on normalised coordinates and stays.
+    """
+    def scaled(camera: Camera) -> Camera:
+        sx, sy = size[0] / camera.size[0], size[1] / camera.size[1]
+        K = np.asarray(camera.K, float).copy()
+        K[0, :2] *= sx
+        K[1, 1] *= sy
+        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+        return Camera.create(K, camera.dist_coefficients(), camera.R_cam_world, camera.t_cam_world, size)
+
+    return StereoRig(scaled(rig.left), scaled(rig.right), rig.port_left, rig.port_right, rig.extra)

@@ -1,0 +1,218 @@
+"""A whole calibration from a folder of shots: corners, in air, through the glass, report.
+
+``calibrate_folder`` is what ``fishnb calibrate`` runs (DESIGN.md layout:
+``DIR/air/{left,right}``, ``DIR/water/{left,right}``, pairs by sorted name);
+``calibrate_water`` is the refractive stage alone, for corners from
+elsewhere and for tests.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from fishnb.calibration import initial, refractive, report
+from fishnb.calibration.board import Board
+from fishnb.calibration.corners import Detection, detect_files, list_images, read_grey, suggest_board
+from fishnb.calibration.pinhole import InAirCalibration, calibrate_in_air, check_pairs
+from fishnb.errors import FishnbInputError
+from fishnb.geometry.rotation import perturb_unit, rotvec_to_matrix
+from fishnb.rig import StereoRig
+from fishnb.timing import StageTimer
+
+MIN_WATER_VIEWS = 3
+
+
+@dataclass
+class WaterCalibration:
+    """The refractive rig and everything the report says about it."""
+
+    rig: StereoRig
+    report: dict
+    covariance: np.ndarray  # of the shared parameters, names in report["uncertainty"]["names"]
+    initial_rms_px: np.ndarray  # (v, 2) before the joint refinement
+    final_rms_px: np.ndarray  # (v, 2) after
+    corner_errors_px: tuple = field(default_factory=tuple)  # (before, after), each (v, 2, k, 2)
+
+
+def _rig(options, model, shared) -> StereoRig:
+    left, right, port = refractive.unpack(options, model, jnp.asarray(shared))
+    return StereoRig(left, right, port, port)
+
+
+def calibrate_water(
+    rig_air: StereoRig,
+    board: Board,
+    uv_px: np.ndarray,
+    seen: np.ndarray,
+    thickness_mm: float,
+    n_glass: float = 1.5,
+    n_water: float = 1.333,
+    n_air: float = 1.0,
+    distance_guess_mm: float | None = None,
+    options: refractive.Options = refractive.Options(),
+    names: list[tuple[str, str]] | None = None,
+    timer: StageTimer | None = None,
+) -> WaterCalibration:
+    """Glass normal and distance, stereo pose and board poses from corners ``(v, 2, k, 2)`` of submerged boards.
+
+    ``seen (v, 2)`` marks which camera found each board.  Without
+    ``distance_guess_mm`` the start comes from the grid search of
+    :mod:`fishnb.calibration.initial`; with it, from the guess.
+    """
+    timer = timer or StageTimer()
+    if options.loss not in refractive.LOSSES:
+        raise FishnbInputError(f"loss must be one of {', '.join(refractive.LOSSES)}, not {options.loss!r}")
+    if rig_air.left.size != rig_air.right.size:
+        raise FishnbInputError("the two cameras have different image sizes; fishnb calibrates identical cameras")
+    names = names or [(f"view {i} left", f"view {i} right") for i in range(len(uv_px))]
+    keep = seen.any(axis=1)
+    if keep.sum() < MIN_WATER_VIEWS:
+        raise FishnbInputError(f"water: the board was found in {keep.sum()} views; at least {MIN_WATER_VIEWS} are needed")
+    uv_px, seen, names = uv_px[keep], seen[keep], [n for n, k in zip(names, keep) if k]
+    board_points = board.object_points()
+    model = refractive.Model(
+        rig_air.left, rig_air.right, jnp.array([0.0, 0.0, 1.0]), *(jnp.asarray(float(x)) for x in (thickness_mm, n_air, n_glass, n_water)),
+        jnp.asarray(board_points),
+    )
+    with timer.stage("initial guess"):
+        apparent = initial.apparent_corners(rig_air, board_points, uv_px, seen)
+        indices = (thickness_mm, n_air, n_glass, n_water)
+        if distance_guess_mm is None:
+            candidates = initial.distance_candidates(rig_air, apparent, model.normal0, thickness_mm)
+            views = refractive.pad_views(uv_px, seen, np.zeros((len(uv_px), 6)))
+            distance0, poses0, costs = initial.search_distance(options, model, rig_air, views, apparent, candidates)
+            search = {"candidates_mm": candidates.tolist(), "cost": costs.tolist()}
+        else:
+            distance0, search = float(distance_guess_mm), None
+            poses = initial.paraxial_poses(rig_air, apparent, board_points, model.normal0, distance0, *indices)
+            views = refractive.pad_views(uv_px, seen, poses)
+            shared = jnp.asarray(refractive.pack(options, rig_air.left, rig_air.right, distance0))
+            poses0 = np.asarray(refractive.fit_board_poses(refractive.Options(loss="linear"), model, shared, views.anchor, views)[0])
+        views = views._replace(anchor=jnp.asarray(poses0))
+        shared0 = jnp.asarray(refractive.pack(options, rig_air.left, rig_air.right, distance0))
+        errors_before = np.asarray(refractive.all_corner_errors(options, model, shared0, jnp.asarray(poses0), views))
+    with timer.stage("joint refinement"):
+        solution = refractive.refine(options, model, shared0, jnp.asarray(poses0), views)
+        converged = bool(solution.result == optx.RESULTS.successful)
+    with timer.stage("covariance"):
+        # Re-centre the normal's chart on the estimate, so that δ = 0 there.
+        normal = perturb_unit(model.normal0, solution.shared[:2])
+        model = refractive.Model(model.left, model.right, normal, model.thickness, model.n_air, model.n_glass, model.n_water, model.board_points)
+        shared = solution.shared.at[:2].set(0.0)
+        covariance, sigma2, dof = report.shared_covariance(options, model, shared, solution.poses, views)
+        errors_after = np.asarray(refractive.all_corner_errors(options, model, shared, solution.poses, views))
+    rms_before, rms_after = report.view_rms(errors_before, views), report.view_rms(errors_after, views)
+    rig = _rig(options, model, shared)
+    real = np.asarray(views.real)
+    poses = np.asarray(solution.poses)[real]
+    board_centres = np.einsum("vij,j->vi", np.asarray(rotvec_to_matrix(jnp.asarray(poses[:, :3]))), board.centre()) + poses[:, 3:]
+    depths = board_centres @ np.asarray(normal) - float(rig.port.distance + rig.port.thickness)
+    uncertainty = report.summarise_covariance(options.shared_names(), covariance)
+    warnings = report.warnings_for(depths, rms_after, uncertainty["distance_std_mm"], names)
+    if not converged:
+        warnings.insert(0, f"the joint refinement did not converge ({solution.result}); the rig is the last iterate")
+    out = {
+        "status": "converged" if converged else str(solution.result),
+        "steps": int(solution.steps),
+        "loss": options.loss,
+        "loss_scale_px": options.loss_scale_px,
+        "free_intrinsics": options.free_intrinsics,
+        "glass": {"thickness_mm": thickness_mm, "n_air": n_air, "n_glass": n_glass, "n_water": n_water},
+        "initial": {"distance_mm": distance0, "guess_mm": distance_guess_mm, "search": search},
+        "rms_px": {
+            "left": float(np.sqrt(np.nanmean(rms_after[:, 0] ** 2))),
+            "right": float(np.sqrt(np.nanmean(rms_after[:, 1] ** 2))),
+            "before_refinement": float(np.sqrt(np.nanmean(rms_before**2))),
+        },
+        "sigma_px": float(np.sqrt(sigma2)),
+        "degrees_of_freedom": dof,
+        "views": [
+            {"left": a, "right": b, "rms_left_px": _value(r[0]), "rms_right_px": _value(r[1]), "depth_mm": float(z)}
+            for (a, b), r, z in zip(names, rms_after, depths)
+        ],
+        "uncertainty": uncertainty,
+        "warnings": warnings,
+    }
+    return WaterCalibration(rig, out, covariance, rms_before, rms_after, (errors_before[real], errors_after[real]))
+
+
+def _value(x) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+@dataclass
+class FolderCalibration:
+    """Result of :func:`calibrate_folder`: the rig (report under ``extra["calibration"]``) and the stages."""
+
+    rig: StereoRig
+    air: InAirCalibration
+    water: WaterCalibration
+    detections: dict  # "air"/"water" -> (left list, right list) of Detection
+
+
+def _no_board_error(detections: list[Detection], board: Board, medium: str) -> FishnbInputError:
+    suggestion = suggest_board(read_grey(detections[0].path), board)
+    hint = (
+        f"; a {suggestion.cols}x{suggestion.rows} board is found in {detections[0].path}: did you mean --board {suggestion.cols}x{suggestion.rows}?"
+        if suggestion
+        else "; check --board COLSxROWS (inner corners: a board of 10x7 squares is 9x6)"
+    )
+    return FishnbInputError(f"{medium}: the {board.cols}x{board.rows} board was found in none of the {len(detections)} images" + hint)
+
+
+def detect_folder(directory: Path, board: Board, progress: bool = True, timer: StageTimer | None = None) -> dict:
+    """Corners of every image in the four folders, checked for pairing and sizes."""
+    timer = timer or StageTimer()
+    directory = Path(directory)
+    files = {(m, s): list_images(directory / m / s) for m in ("air", "water") for s in ("left", "right")}
+    ordered = [path for key in files for path in files[key]]
+    with timer.stage("corners"):
+        found = detect_files(ordered, board, progress=progress)
+    detections, start = {}, 0
+    for medium in ("air", "water"):
+        sides = []
+        for side in ("left", "right"):
+            n = len(files[(medium, side)])
+            sides.append(found[start : start + n])
+            start += n
+        check_pairs(*sides, medium)
+        if not any(d.found for d in sides[0] + sides[1]):
+            raise _no_board_error(sides[0], board, medium)
+        detections[medium] = tuple(sides)
+    return detections
+
+
+def calibrate_folder(
+    directory,
+    board: Board,
+    thickness_mm: float,
+    n_glass: float = 1.5,
+    n_water: float = 1.333,
+    n_air: float = 1.0,
+    distance_guess_mm: float | None = None,
+    options: refractive.Options = refractive.Options(),
+    progress: bool = True,
+    timer: StageTimer | None = None,
+) -> FolderCalibration:
+    """Calibrate a rig and its glass port from a calibration folder (see the module docstring)."""
+    timer = timer or StageTimer()
+    detections = detect_folder(directory, board, progress, timer)
+    with timer.stage("in-air calibration"):
+        air = calibrate_in_air(*detections["air"], board)
+    left, right = detections["water"]
+    uv = np.zeros((len(left), 2, board.n_corners, 2))
+    seen = np.zeros((len(left), 2), bool)
+    for i, pair in enumerate(zip(left, right)):
+        for c, d in enumerate(pair):
+            if d.found:
+                uv[i, c], seen[i, c] = d.uv_px, True
+    names = [(str(a.path), str(b.path)) for a, b in zip(left, right)]
+    water = calibrate_water(air.rig, board, uv, seen, thickness_mm, n_glass, n_water, n_air, distance_guess_mm, options, names, timer)
+    water.report["warnings"] = air.warnings + [f"water: board not found in {d.path}" for d in left + right if not d.found] + water.report["warnings"]
+    water.report["board"] = {"cols": board.cols, "rows": board.rows, "square_mm": board.square_mm}
+    water.report["air"] = air.as_dict()
+    rig = water.rig.with_extra(calibration=water.report)
+    return FolderCalibration(rig, air, water, detections)

@@ -1,0 +1,144 @@
+"""Detect fish in images: letterbox, one network call per batch, decode, one table.
+
+Both images of a stereo pair go through the network together (``batch_size=2``
+by default), so a pair costs one call.  The table has one row per detection:
+``image, detection, x1, y1, x2, y2, score, class_name, quality, p_low,
+p_medium, p_high`` and ``{name}_u, {name}_v, {name}_conf`` per keypoint, in
+original-image pixels (fishnb's centre convention).
+"""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from fishnb.detect.decode import Detections, decode_batch
+from fishnb.detect.letterbox import fit_batch, to_blob
+from fishnb.detect.model import QUALITY_UNKNOWN, DetectorModel, run_network
+from fishnb.errors import FishnbInputError
+from fishnb.keypoints import QUALITY_CLASSES
+from fishnb.timing import StageTimer
+
+BOX_COLUMNS = ("x1", "y1", "x2", "y2")
+QUALITY_COLUMNS = tuple(f"p_{name}" for name in QUALITY_CLASSES)
+
+
+def detection_columns(keypoints) -> list[str]:
+    """The columns of a detection table, in order."""
+    per_keypoint = [f"{name}_{field}" for name in keypoints for field in ("u", "v", "conf")]
+    return ["image", "detection", *BOX_COLUMNS, "score", "class_name", "quality", *QUALITY_COLUMNS, *per_keypoint]
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """An image file as ``(h, w, 3)`` uint8 BGR (OpenCV order); grey images are expanded to three channels."""
+    if not Path(path).is_file():
+        raise FishnbInputError(f"{path}: no such image file")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise FishnbInputError(f"{path}: not a readable image (expected PNG, JPEG, TIFF or BMP)")
+    return image
+
+
+def _as_bgr(image, name: str) -> np.ndarray:
+    if isinstance(image, (str, Path)):
+        return read_image(image)
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4) or image.dtype != np.uint8:
+        raise FishnbInputError(f"{name}: expected an (h, w, 3) uint8 image, got shape {image.shape} dtype {image.dtype}")
+    return image[..., :3]
+
+
+def detect_arrays(
+    model: DetectorModel,
+    images_bgr: list[np.ndarray],
+    conf: float = 0.25,
+    iou: float = 0.7,
+    max_det: int = 300,
+    rect: bool = True,
+    timer: StageTimer | None = None,
+) -> list[Detections]:
+    """Detections of a batch of BGR images, run through the network in one call.
+
+    ``rect``: when the model takes any input size and the images share one,
+    letterbox to the smallest stride multiple instead of the full square
+    (same scale, fewer pixels; ultralytics' predictor does the same).
+    """
+    timer = timer or StageTimer()
+    with timer.stage("preprocess"):
+        boxes = fit_batch([(im.shape[1], im.shape[0]) for im in images_bgr], model.input_size, model.stride if rect else None)
+        blob = to_blob([box.apply(im) for box, im in zip(boxes, images_bgr)])
+    with timer.stage("network"):
+        output = run_network(model, blob)
+    with timer.stage("postprocess"):
+        return decode_batch(output, boxes, len(model.class_names), len(model.keypoints), conf, iou, max_det)
+
+
+def detections_table(model: DetectorModel, detections: Detections, image_name: str) -> pd.DataFrame:
+    """The rows of one image's detections (see the module docstring for the columns)."""
+    n = len(detections)
+    columns = {"image": [image_name] * n, "detection": np.arange(n)}
+    columns.update(zip(BOX_COLUMNS, detections.boxes_px.T))
+    columns["score"] = detections.scores
+    columns["class_name"] = np.asarray(model.class_names, dtype=object)[detections.classes] if n else []
+    if model.has_quality:
+        columns["quality"] = np.asarray(QUALITY_CLASSES, dtype=object)[detections.quality_prob.argmax(axis=1)] if n else []
+        columns.update(zip(QUALITY_COLUMNS, detections.quality_prob.T))
+    else:
+        columns["quality"] = [QUALITY_UNKNOWN] * n
+        columns.update({name: np.full(n, np.nan) for name in QUALITY_COLUMNS})
+    for k, name in enumerate(model.keypoints):
+        columns[f"{name}_u"] = detections.keypoints_px[:, k, 0]
+        columns[f"{name}_v"] = detections.keypoints_px[:, k, 1]
+        columns[f"{name}_conf"] = detections.keypoint_conf[:, k]
+    return pd.DataFrame(columns, columns=detection_columns(model.keypoints))
+
+
+def detect(
+    model: DetectorModel,
+    images,
+    names: list[str] | None = None,
+    conf: float = 0.25,
+    iou: float = 0.7,
+    max_det: int = 300,
+    batch_size: int = 2,
+    rect: bool = True,
+    timer: StageTimer | None = None,
+    progress: bool = False,
+) -> pd.DataFrame:
+    """Detect fish in images (paths, or ``(h, w, 3)`` uint8 BGR arrays) and return one table.
+
+    ``names`` label the ``image`` column (default: the path, or ``image{i}``).
+    Images are read and run ``batch_size`` at a time; give the left and right
+    image of each pair next to each other to run a pair in one call.  ``rect``:
+    see :func:`detect_arrays`.  Time per
+    stage (``read``, ``preprocess``, ``network``, ``postprocess``) accumulates
+    in ``timer``.
+    """
+    images = list(images)
+    if names is None:
+        names = [str(im) if isinstance(im, (str, Path)) else f"image{i}" for i, im in enumerate(images)]
+    if len(names) != len(images):
+        raise FishnbInputError(f"{len(names)} names given for {len(images)} images")
+    missing = [str(im) for im in images if isinstance(im, (str, Path)) and not Path(im).is_file()]
+    if missing:
+        raise FishnbInputError(f"no such image file(s): {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+    timer = timer or StageTimer()
+    batch_size = model.fixed_batch or batch_size
+    starts = range(0, len(images), batch_size)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, desc="detect", unit="batch")
+    tables = []
+    for start in starts:
+        with timer.stage("read"):
+            batch = [_as_bgr(im, name) for im, name in zip(images[start : start + batch_size], names[start : start + batch_size])]
+        padding = batch_size - len(batch) if model.fixed_batch else 0
+        found = detect_arrays(model, batch + [batch[-1]] * padding, conf, iou, max_det, rect, timer)
+        tables += [detections_table(model, d, name) for d, name in zip(found, names[start : start + batch_size])]
+    if not tables:
+        return pd.DataFrame(columns=detection_columns(model.keypoints))
+    return pd.concat(tables, ignore_index=True)

@@ -1,0 +1,221 @@
+"""VIAME / DIVE CSV: detections with head and tail keypoints and a length, one file per camera.
+
+VIAME's CSV, as DIVE reads and writes it, has one row per detection::
+
+    # 1: Detection or Track-id, 2: Video or Image Identifier, 3: Unique Frame Identifier,
+    #   4-7: Img-bbox(TL_x, TL_y, BR_x, BR_y), 8: Detection or Length Confidence,
+    #   9: Target Length (0 or -1 if invalid), 10-11+: Repeated Species, Confidence Pairs or Attributes
+    3,img_0001.png,0,410.0,220.5,690.0,300.0,1.0,84.2,fish,0.97,(kp) head 420.0 260.0,(kp) tail 680.0 262.0
+
+followed by optional ``(kp) head X Y``, ``(kp) tail X Y``, ``(atr) NAME VALUE``,
+``(poly) ...`` and ``(note) ...`` fields.  A stereo pair is one CSV per
+camera; detections with the same track id and frame in both are the same
+fish (DIVE's multi-camera convention).  A stereo folder holds the two CSVs,
+left then right by sorted name.
+
+In the keypoint table a fish is ``FRAME:TRACK``; ``head`` becomes the mouth
+and ``tail`` the caudal fin.  Pixels are used as written (VIAME measures in
+OpenCV's pixel convention, as fishnb does).  :func:`write_viame` writes
+fishnb's lengths back so that DIVE shows each fish's box, head-tail line and
+length.
+"""
+
+import csv
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fishnb.errors import FishnbInputError
+from fishnb.keypoints import LENGTH_FROM, LENGTH_TO
+
+HEADER = [
+    "# 1: Detection or Track-id", "2: Video or Image Identifier", "3: Unique Frame Identifier",
+    "4-7: Img-bbox(TL_x", "TL_y", "BR_x", "BR_y)", "8: Detection or Length Confidence",
+    "9: Target Length (0 or -1 if invalid)", "10-11+: Repeated Species", "Confidence Pairs or Attributes",
+]
+DETECTION_COLUMNS = [
+    "track", "image", "frame", "tl_x", "tl_y", "br_x", "br_y", "confidence", "length_mm",
+    "species", "score", "head_u", "head_v", "tail_u", "tail_v", "attributes",
+]
+_FIXED = ("track", "image", "frame", "tl_x", "tl_y", "br_x", "br_y", "confidence", "length")
+_NUMBER = r"(-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)"
+_KEYPOINT = re.compile(rf"^\(kp\)\s+(head|tail)\s+{_NUMBER}\s+{_NUMBER}\s*$")
+_ATTRIBUTE = re.compile(r"^\(atr\)\s+(\S+)\s+(.+)$")
+# Box margin around the keypoints of a fish written without a detection box.
+_BOX_MARGIN = 0.1
+
+
+def _number(text: str, where: str, column: str, integer: bool = False):
+    try:
+        value = float(text)
+    except ValueError:
+        raise FishnbInputError(f"{where}, column {column}: {text!r} is not a number") from None
+    if integer:
+        if not value.is_integer():
+            raise FishnbInputError(f"{where}, column {column}: {text!r} is not a whole number")
+        return int(value)
+    return value
+
+
+def _row(cells: list, where: str) -> dict:
+    if len(cells) < 9:
+        raise FishnbInputError(
+            f"{where}: {len(cells)} fields; a VIAME CSV row has at least 9 "
+            "(track, image, frame, TL_x, TL_y, BR_x, BR_y, confidence, length)"
+        )
+    row = {"track": _number(cells[0], where, "1 (track id)", integer=True), "image": cells[1].strip(),
+           "frame": _number(cells[2], where, "3 (frame)", integer=True)}
+    for column, name in zip(range(3, 9), _FIXED[3:]):
+        row[name] = _number(cells[column], where, f"{column + 1} ({name})") if cells[column].strip() else math.nan
+    length = row.pop("length")
+    row["length_mm"] = length if length > 0 else math.nan
+    row.update(species="", score=math.nan, head_u=math.nan, head_v=math.nan, tail_u=math.nan, tail_v=math.nan, attributes={})
+    i = 9
+    while i + 1 < len(cells) and cells[i].strip() and not cells[i].lstrip().startswith("("):
+        score = _number(cells[i + 1], where, f"{i + 2} (species score)")
+        if not row["species"] or score > row["score"]:
+            row.update(species=cells[i].strip(), score=score)
+        i += 2
+    for j, cell in enumerate(cells[i:], i + 1):
+        cell = cell.strip()
+        if cell.startswith("(kp)"):
+            match = _KEYPOINT.match(cell)
+            if match is None:
+                raise FishnbInputError(f"{where}, column {j}: {cell!r} is not '(kp) head X Y' or '(kp) tail X Y'")
+            row[f"{match.group(1)}_u"], row[f"{match.group(1)}_v"] = float(match.group(2)), float(match.group(3))
+        elif cell.startswith("(atr)"):
+            match = _ATTRIBUTE.match(cell)
+            if match:
+                row["attributes"][match.group(1)] = match.group(2)
+    return row
+
+
+def read_viame(path: str | Path) -> pd.DataFrame:
+    """Detections of one VIAME CSV: columns :data:`DETECTION_COLUMNS` (invalid lengths are NaN)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FishnbInputError(f"{path}: no such VIAME CSV")
+    rows = []
+    with path.open(newline="", errors="replace") as handle:
+        for number, cells in enumerate(csv.reader(handle), 1):
+            if not cells or not "".join(cells).strip() or cells[0].lstrip().startswith("#"):
+                continue
+            rows.append(_row(cells, f"{path}, line {number}"))
+    return pd.DataFrame(rows, columns=DETECTION_COLUMNS)
+
+
+def viame_keypoints(left: pd.DataFrame, right: pd.DataFrame, where: str = "VIAME") -> pd.DataFrame:
+    """Stereo keypoint table from the detections of the left and right camera (paired by track and frame)."""
+    for side, table in (("left", left), ("right", right)):
+        duplicated = table.duplicated(["track", "frame"])
+        if duplicated.any():
+            row = table[duplicated].iloc[0]
+            raise FishnbInputError(f"{where}: the {side} CSV has track {row.track} twice in frame {row.frame}")
+    pairs = pd.merge(left, right, on=["track", "frame"], how="outer", suffixes=("_left", "_right"), sort=True)
+    rows = []
+    for pair in pairs.itertuples(index=False):
+        image = pair.image_left if isinstance(pair.image_left, str) else pair.image_right
+        for end, keypoint in (("head", LENGTH_FROM), ("tail", LENGTH_TO)):
+            rows.append({
+                "fish": f"{pair.frame}:{pair.track}", "keypoint": keypoint,
+                "u_left": getattr(pair, f"{end}_u_left"), "v_left": getattr(pair, f"{end}_v_left"),
+                "u_right": getattr(pair, f"{end}_u_right"), "v_right": getattr(pair, f"{end}_v_right"),
+                "image": image, "frame": pair.frame, "track": pair.track,
+                "species": pair.species_left if isinstance(pair.species_left, str) and pair.species_left else pair.species_right,
+            })
+    columns = ["fish", "keypoint", "u_left", "v_left", "u_right", "v_right", "image", "frame", "track", "species"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def stereo_csvs(directory: Path) -> tuple[Path, Path]:
+    """The two CSVs of a VIAME stereo folder, left then right by sorted name."""
+    files = sorted(p for p in directory.glob("*.csv") if not p.name.startswith("."))
+    if len(files) != 2:
+        raise FishnbInputError(
+            f"{directory}: a VIAME stereo folder holds exactly two CSVs (left, then right by name); "
+            f"found {len(files)}: {', '.join(p.name for p in files) or 'none'}"
+        )
+    return files[0], files[1]
+
+
+def read_viame_stereo(directory: str | Path) -> pd.DataFrame:
+    """Stereo keypoint table of a folder with the left and right VIAME CSVs."""
+    left, right = stereo_csvs(Path(directory))
+    return viame_keypoints(read_viame(left), read_viame(right), str(directory))
+
+
+# ---------------------------------------------------------------- writing
+
+
+def _fish_metadata(keypoints: pd.DataFrame) -> pd.DataFrame:
+    """Track id, frame, image and species of every fish, from the table's columns where it has them."""
+    first = keypoints.groupby("fish", sort=False).first()
+    images = first["image"].astype(str) if "image" in first else pd.Series("", index=first.index)
+    if "frame" in first:
+        frames = first["frame"].astype(int)
+    else:
+        # One frame per image, in image-name order (StereoMorph folders have no frame numbers).
+        order = {name: i for i, name in enumerate(sorted(images.unique()))}
+        frames = images.map(order).astype(int)
+    tracks = first["track"].astype(int) if "track" in first else pd.Series(np.arange(1, len(first) + 1), index=first.index)
+    species = first["species"].fillna("fish").replace("", "fish") if "species" in first else pd.Series("fish", index=first.index)
+    return pd.DataFrame({"track": tracks, "frame": frames, "image": images, "species": species})
+
+
+def _box(points: np.ndarray) -> list[float]:
+    lo, hi = points.min(0), points.max(0)
+    margin = _BOX_MARGIN * max(float(np.linalg.norm(hi - lo)), 1.0)
+    return [lo[0] - margin, lo[1] - margin, hi[0] + margin, hi[1] + margin]
+
+
+def _viame_rows(keypoints: pd.DataFrame, lengths: pd.DataFrame, side: str) -> list[list[str]]:
+    metadata = _fish_metadata(keypoints)
+    by_fish = lengths.set_index("fish")
+    rows = []
+    for fish, points in keypoints.groupby("fish", sort=False):
+        uv = points[[f"u_{side}", f"v_{side}"]].to_numpy(float)
+        seen = np.isfinite(uv).all(1)
+        if not seen.any():
+            continue
+        meta = metadata.loc[fish]
+        length = by_fish["length_mm"].get(fish, math.nan) if fish in by_fish.index else math.nan
+        box = _box(uv[seen])
+        row = [str(int(meta.track)), meta.image, str(int(meta.frame)), *(f"{v:.2f}" for v in box), "1.0",
+               f"{length:.3f}" if np.isfinite(length) else "-1", str(meta.species), "1.0"]
+        for keypoint, end in ((LENGTH_FROM, "head"), (LENGTH_TO, "tail")):
+            at = np.flatnonzero((points["keypoint"] == keypoint).to_numpy() & seen)
+            if at.size:
+                row.append(f"(kp) {end} {uv[at[0], 0]:.3f} {uv[at[0], 1]:.3f}")
+        row.append(f"(atr) fishnb_fish {fish}")
+        if fish in by_fish.index and np.isfinite(by_fish["reprojection_px"].get(fish, math.nan)):
+            row.append(f"(atr) reprojection_px {by_fish['reprojection_px'][fish]:.3f}")
+        rows.append(row)
+    return rows
+
+
+def write_viame(keypoints: pd.DataFrame, lengths: pd.DataFrame, directory: str | Path, names=("left.csv", "right.csv")) -> tuple[Path, Path]:
+    """Write fishnb's measurements as one VIAME CSV per camera, which DIVE loads as a stereo dataset.
+
+    ``keypoints`` is the stereo keypoint table that was measured, ``lengths``
+    the result of :func:`fishnb.lengths.measure_lengths`.  Each fish becomes a
+    detection with a box around its keypoints (10 % margin), its head and
+    tail keypoints, ``length_mm`` in column 9 (-1 when unmeasured) and the
+    attributes ``fishnb_fish`` and ``reprojection_px``.  Track ids, frames,
+    images and species come from the table when it has them (VIAME input),
+    else fish are numbered 1, 2, ... and images get frames in name order.
+    Returns the two paths.
+    """
+    if list(names) != sorted(names):
+        raise ValueError(f"names must sort left first (stereo folders pair by sorted name), got {names}")
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = directory / names[0], directory / names[1]
+    for side, path in zip(("left", "right"), paths):
+        with path.open("w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(HEADER)
+            writer.writerows(_viame_rows(keypoints, lengths, side))
+    return paths

@@ -1,0 +1,367 @@
+"""Write a synthetic aquarium dataset (the layout of ``data/README.md``).
+
+A dataset is a population of fish filmed in dated sessions; each session
+holds clips of consecutive frames (``frames`` per clip at ``fps``) in which the
+tank (plants, light, camera settings) stays and the fish swim; a new clip
+draws a new tank and puts the fish anew.  Every clip has its own random
+stream (``seed``, session, clip), so a dataset is the same on every machine
+and run.  Images are encoded and written by a background thread while the
+next pair renders.
+"""
+
+import json
+import queue
+import shutil
+import threading
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from fishnb import __version__
+from fishnb.errors import FishnbInputError
+from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.rig import StereoRig, save_rig
+from fishnb.synth import labels, quality, render, swim
+from fishnb.synth.fish import FishLook, chord_length, random_height, random_look
+from fishnb.synth.pair import SIDES, Clip, make_clip, render_pair
+from fishnb.synth.population import GrowthModel, draw_population, population_table, session_dates, session_days, von_bertalanffy
+from fishnb.synth.rig import SENSOR_SIZE, random_rig, scaled_rig
+from fishnb.synth.tank import SCENES
+from fishnb.synth.textures import TextureBank
+
+GENERATOR_VERSION = 1
+IMAGE_FORMATS = ("png", "jpg")
+TRUTH_COLUMNS = (
+    "pair", "session", "clip", "frame", "time_s", "fish", "keypoint", "x", "y", "z",
+    "u_left", "v_left", "u_right", "v_right", "visible_left", "visible_right", "inside_left", "inside_right",
+    "quality_left", "quality_right", "length_mm", "body_length_mm", "dir_x", "dir_y", "dir_z", "speed_mm_s", "axis_angle_deg",
+    "blur_px_left", "blur_px_right", "defocus_px_left", "defocus_px_right", "contrast_left", "contrast_right",
+    "occluded_left", "occluded_right", "outside_left", "outside_right",
+    "x1_left", "y1_left", "x2_left", "y2_left", "x1_right", "y1_right", "x2_right", "y2_right",
+)
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    """What to generate (the ``fishnb synth`` options)."""
+
+    scene: str = "noBG"
+    pairs: int = 4
+    seed: int = 0
+    sessions: int = 1
+    days_between: float = 14.0
+    start_date: str = "2025-03-03"
+    frames: int = 1  # consecutive frames per clip
+    fps: float = 4.0
+    fish: tuple[int, int] = (20, 50)  # fish placed in view per clip (min, max)
+    population: int = 0  # fish in the tank; 0 = max(60, 1.5 x fish max)
+    image_format: str = "png"
+    jpeg_quality: int = 92
+    growth: GrowthModel = field(default_factory=GrowthModel)
+
+    def check(self) -> "SynthOptions":
+        if self.scene not in SCENES:
+            raise FishnbInputError(f"--scene must be one of {', '.join(SCENES)}, not {self.scene!r}")
+        if self.image_format not in IMAGE_FORMATS:
+            raise FishnbInputError(f"--image-format must be png or jpg, not {self.image_format!r}")
+        if self.pairs < 1 or self.sessions < 1 or self.frames < 1:
+            raise FishnbInputError("--pairs, --sessions and --frames must be at least 1")
+        if self.pairs < self.sessions:
+            raise FishnbInputError(f"--pairs ({self.pairs}) must be at least --sessions ({self.sessions}): every session needs a pair")
+        if not (1 <= self.fish[0] <= self.fish[1]):
+            raise FishnbInputError(f"--fish MIN,MAX needs 1 <= MIN <= MAX, got {self.fish[0]},{self.fish[1]}")
+        if self.fps <= 0 or self.days_between < 0:
+            raise FishnbInputError("--fps must be positive and --days-between not negative")
+        try:
+            session_dates(self.start_date, np.zeros(1))
+        except ValueError:
+            raise FishnbInputError(f"--start-date must be an ISO date (YYYY-MM-DD), not {self.start_date!r}") from None
+        return self
+
+    @property
+    def population_size(self) -> int:
+        return self.population or max(60, int(np.ceil(1.5 * self.fish[1])))
+
+
+def prepare_output(out: Path, overwrite: bool) -> None:
+    """Create the dataset folders; refuse to mix with an existing dataset unless ``overwrite``."""
+    out = Path(out)
+    if (out / "truth.csv").exists() or (out / "images").exists():
+        if not overwrite:
+            raise FishnbInputError(f"{out}: already holds a dataset (truth.csv or images/); pass --overwrite to replace it")
+        for name in ("images", "labels"):
+            shutil.rmtree(out / name, ignore_errors=True)
+        for name in ("truth.csv", "meta.json", "population.csv", "dataset.yaml", "rig.json"):
+            (out / name).unlink(missing_ok=True)
+    try:
+        for kind in ("images", "labels"):
+            for side in SIDES:
+                (out / kind / side).mkdir(parents=True, exist_ok=True)
+        probe = out / ".fishnb-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise FishnbInputError(f"{out}: cannot write the dataset there ({err.strerror or err}); choose another --out") from None
+
+
+class _Writer:
+    """Encodes and writes images on a background thread (OpenCV releases the GIL while encoding)."""
+
+    def __init__(self, image_format: str, jpeg_quality: int):
+        self.params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if image_format == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+        self.jobs: queue.Queue = queue.Queue(maxsize=4)
+        self.error: Exception | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while (job := self.jobs.get()) is not None:
+            path, image = job
+            try:
+                if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), self.params):
+                    raise OSError(f"OpenCV could not write {path}")
+            except Exception as err:  # reported by put()/close() in the main thread
+                self.error = err
+
+    def put(self, path: Path, image: np.ndarray) -> None:
+        if self.error:
+            raise FishnbInputError(f"writing images failed: {self.error}")
+        self.jobs.put((path, image))
+
+    def close(self) -> None:
+        self.jobs.put(None)
+        self.thread.join()
+        if self.error:
+            raise FishnbInputError(f"writing images failed: {self.error}")
+
+
+def _plan(options: SynthOptions):
+    """``(session, clip, frame)`` of every pair: pairs split evenly over sessions, clips of ``frames``."""
+    base, extra = divmod(options.pairs, options.sessions)
+    plan = []
+    for session in range(options.sessions):
+        count = base + (session < extra)
+        plan += [(session, i // options.frames, i % options.frames) for i in range(count)]
+    return plan
+
+
+def pair_name(session: int, clip: int, frame: int) -> str:
+    return f"s{session:02d}_c{clip:04d}_f{frame:02d}"
+
+
+def _truth_rows(name, session_date, clip, frame, time_s, result, fish_ids, body_lengths, rig) -> pd.DataFrame:
+    """Long truth table of one pair: one row per fish in view and keypoint."""
+    n = len(fish_ids)
+    left, right = result.truth["left"], result.truth["right"]
+    shown = [i for i in range(n) if left[i].inside.any() or right[i].inside.any() or left[i].labelled or right[i].labelled]
+    if not shown:
+        return pd.DataFrame(columns=TRUTH_COLUMNS)
+    kp = result.keypoints[shown]
+    axis = kp[:, 0] - kp[:, -1]
+    length = np.linalg.norm(axis, axis=1)
+    direction = axis / length[:, None]
+    optical = np.asarray(rig.left.optical_axis_world)
+    angle = np.degrees(np.arccos(np.clip(np.abs(direction @ optical), 0, 1)))
+    speed = np.linalg.norm(result.velocity[shown], axis=1)
+    repeat = lambda values: np.repeat(np.asarray(values), len(KEYPOINTS))
+    table = {
+        "pair": name, "session": session_date, "clip": clip, "frame": frame, "time_s": time_s,
+        "fish": repeat([fish_ids[i] for i in shown]), "keypoint": np.tile(KEYPOINTS, len(shown)),
+        "x": kp[..., 0].ravel(), "y": kp[..., 1].ravel(), "z": kp[..., 2].ravel(),
+    }
+    for side, truths in (("left", left), ("right", right)):
+        t = [truths[i] for i in shown]
+        uv = np.stack([f.uv_px for f in t])
+        table[f"u_{side}"], table[f"v_{side}"] = uv[..., 0].ravel(), uv[..., 1].ravel()
+        table[f"visible_{side}"] = np.stack([f.visible for f in t]).ravel().astype(int)
+        table[f"inside_{side}"] = np.stack([f.inside for f in t]).ravel().astype(int)
+        table[f"quality_{side}"] = repeat([QUALITY_CLASSES[f.quality] if f.labelled else "" for f in t])
+    table.update({
+        "length_mm": repeat(length), "body_length_mm": repeat(body_lengths[shown]),
+        "dir_x": repeat(direction[:, 0]), "dir_y": repeat(direction[:, 1]), "dir_z": repeat(direction[:, 2]),
+        "speed_mm_s": repeat(speed), "axis_angle_deg": repeat(angle),
+    })
+    for column, attribute in (("blur_px", "blur_px"), ("defocus_px", "defocus_px"), ("contrast", "contrast"), ("occluded", "occluded_fraction"), ("outside", "outside_fraction")):
+        for side, truths in (("left", left), ("right", right)):
+            table[f"{column}_{side}"] = repeat([getattr(truths[i], attribute) for i in shown])
+    for side, truths in (("left", left), ("right", right)):
+        boxes = np.stack([truths[i].box for i in shown])
+        for j, corner in enumerate(("x1", "y1", "x2", "y2")):
+            table[f"{corner}_{side}"] = repeat(boxes[:, j])
+    return pd.DataFrame(table, columns=TRUTH_COLUMNS).round(4)
+
+
+def _label_files(out: Path, name: str, result, fish_ids, sizes) -> dict:
+    counts = {}
+    for side in SIDES:
+        lines, qualities = [], []
+        for i, t in enumerate(result.truth[side]):
+            if not t.labelled:
+                continue
+            state = np.where(~t.inside, 0, np.where(t.visible, 2, 1))
+            lines.append(labels.label_line(t.box, t.uv_px, state, sizes[side]))
+            qualities.append((t.quality, fish_ids[i]))
+        labels.write_labels(out / "labels" / side / f"{name}.txt", lines, qualities)
+        counts[side] = len(lines)
+    return counts
+
+
+class _Population:
+    """Fish of the tank: growth parameters, looks and body shapes, fixed over all sessions."""
+
+    def __init__(self, rng: np.random.Generator, options: SynthOptions):
+        self.days = session_days(options.sessions, options.days_between)
+        self.dates = session_dates(options.start_date, self.days)
+        self.table = draw_population(rng, options.population_size, options.growth, self.days)
+        self.ids = self.table["fish"].to_numpy()
+        first = self.lengths(0)
+        self.look = random_look(rng, first)
+        self.height = random_height(rng, first)
+
+    def lengths(self, session: int) -> np.ndarray:
+        t = self.table
+        return von_bertalanffy(self.days[session], t.L_inf_mm.to_numpy(), t.k_per_day.to_numpy(), t.t0_day.to_numpy())
+
+    def look_of(self, index: np.ndarray) -> FishLook:
+        return FishLook(*(np.asarray(part)[index] for part in self.look))
+
+
+def synthesize(out: str | Path, options: SynthOptions, rig: StereoRig | None = None, size=None, overwrite: bool = False, progress: bool = True) -> dict:
+    """Render a dataset into ``out``; returns its statistics (also written to ``meta.json``).
+
+    ``rig`` defaults to a random rig of the paper's family drawn from the
+    seed; ``size = (width, height)`` resamples its sensors (same field of view).
+    """
+    from tqdm.auto import tqdm
+
+    options = options.check()
+    out = Path(out)
+    prepare_output(out, overwrite)
+    if rig is None:
+        rig = random_rig(np.random.default_rng([options.seed, 0]))
+    if rig.port_left is None or rig.port_right is None:
+        raise FishnbInputError("the rig has no glass port: the synthetic aquarium renders through the tank's glass")
+    if size is not None:
+        rig = scaled_rig(rig, size)
+    save_rig(rig.with_extra(synthetic={"scene": options.scene, "seed": options.seed}), out / "rig.json")
+    (out / "dataset.yaml").write_text(labels.dataset_yaml(options.scene, options.seed))
+    population = _Population(np.random.default_rng([options.seed, 1]), options)
+    population_table(population.table, population.days, population.dates).round(6).to_csv(out / "population.csv", index=False)
+    views = {side: render.make_view(rig, side) for side in SIDES}
+    width = rig.left.size[0]
+    bank = TextureBank(options.seed, texel_mm=0.35 * SENSOR_SIZE[0] / width, size=max(64, int(1600 * width / SENSOR_SIZE[0])))
+    noise = render.NoiseBank(options.seed, rig.left.size)
+    sizes = {side: views[side].size for side in SIDES}
+    writer = _Writer(options.image_format, options.jpeg_quality)
+    pairs_meta, truth_path, first = [], out / "truth.csv", True
+    clip_key, clip, swimmers, look = None, None, None, None
+    try:
+        for session, clip_index, frame in tqdm(_plan(options), desc=f"synth {options.scene}", unit="pair", disable=not progress):
+            rng = np.random.default_rng([options.seed, 2, session, clip_index, frame])
+            if (session, clip_index) != clip_key:
+                clip_rng = np.random.default_rng([options.seed, 3, session, clip_index])
+                clip = make_clip(clip_rng, rig, views, options.scene, bank)
+                swimmers, look = _place(clip_rng, clip, population, session, options)
+                clip_key = (session, clip_index)
+            elif frame:
+                swimmers = swim.step(rng, swimmers, clip.tank, 1.0 / options.fps)
+            result = render_pair(clip, swimmers, look, rng, noise, flicker=float(rng.uniform(0.97, 1.03)))
+            name = pair_name(session, clip_index, frame)
+            for side in SIDES:
+                writer.put(out / "images" / side / f"{name}.{options.image_format}", result.images[side])
+            ids = population.ids[swimmers.fish]
+            time_s = frame / options.fps
+            counts = _label_files(out, name, result, ids, sizes)
+            rows = _truth_rows(name, population.dates[session], clip_index, frame, time_s, result, ids, swimmers.length_mm, rig)
+            rows.to_csv(truth_path, mode="w" if first else "a", header=first, index=False)
+            first = False
+            pairs_meta.append(_pair_meta(name, session, population, clip_index, frame, time_s, clip, counts))
+    finally:
+        writer.close()
+    truth = pd.read_csv(truth_path, keep_default_na=False, na_values=[""])
+    stats = statistics(truth)
+    meta = _meta(options, rig, population, pairs_meta, stats)
+    (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return stats
+
+
+def _place(rng, clip: Clip, population: _Population, session: int, options: SynthOptions):
+    count = min(int(rng.integers(options.fish[0], options.fish[1] + 1)), len(population.ids))
+    chosen = rng.choice(len(population.ids), count, replace=False)
+    lengths = population.lengths(session)[chosen]
+    swimmers = swim.place(rng, clip.tank, clip.views["left"], chosen, lengths, population.height[chosen])
+    return swimmers, population.look_of(swimmers.fish)
+
+
+def _pair_meta(name, session, population, clip_index, frame, time_s, clip: Clip, counts) -> dict:
+    tank = clip.tank
+    return {
+        "pair": name, "session": population.dates[session], "session_index": session, "day": float(population.days[session]),
+        "clip": clip_index, "frame": frame, "time_s": time_s, "fish_left": counts["left"], "fish_right": counts["right"],
+        "exposure_ms": round(tank.optics.exposure_ms, 3), "f_number": round(tank.optics.f_number, 2),
+        "focus_depth_mm": round(tank.optics.focus_depth_mm, 1), "back_wall_mm": round(tank.back_mm, 1),
+        "haze_per_mm": round(tank.lighting.haze_per_mm, 6),
+    }
+
+
+def _meta(options: SynthOptions, rig: StereoRig, population: _Population, pairs_meta, stats) -> dict:
+    sessions = []
+    for index, (day, when) in enumerate(zip(population.days, population.dates)):
+        lengths = population.lengths(index)
+        sessions.append({
+            "session": when, "index": index, "day": float(day), "pairs": sum(p["session_index"] == index for p in pairs_meta),
+            "population_median_length_mm": round(float(np.median(lengths)), 4), "population_mean_length_mm": round(float(np.mean(lengths)), 4),
+        })
+    option_values = asdict(replace(options, growth=GrowthModel()))
+    option_values.pop("growth")
+    return {
+        "generator": "fishnb.synth", "generator_version": GENERATOR_VERSION, "fishnb_version": __version__,
+        "scene": options.scene, "seed": options.seed, "options": option_values,
+        "image_size": list(rig.left.size), "image_format": options.image_format,
+        "keypoints": list(KEYPOINTS), "quality_classes": list(QUALITY_CLASSES),
+        "growth": {"model": "von_bertalanffy", "time": "days since the first session", **options.growth.as_dict(), "population_size": options.population_size},
+        "sessions": sessions,
+        "quality_rule": {
+            "contrast": [quality.CONTRAST_LOW, quality.CONTRAST_HIGH], "smear_relative": [quality.SMEAR_LOW, quality.SMEAR_HIGH],
+            "length_px": [quality.LENGTH_LOW_PX, quality.LENGTH_HIGH_PX], "hidden": [quality.HIDDEN_LOW, quality.HIDDEN_HIGH],
+            "reference_width_px": quality.REFERENCE_WIDTH_PX,
+        },
+        "statistics": stats,
+        "pairs": pairs_meta,
+    }
+
+
+def statistics(truth: pd.DataFrame) -> dict:
+    """Summary of a truth table: fish per image, quality mix, blur, sizes, keypoint visibility."""
+    fish = truth.drop_duplicates(["pair", "fish"])
+    out = {"pairs": int(truth["pair"].nunique()), "fish_rows": int(len(fish))}
+    for side in SIDES:
+        labelled = fish[fish[f"quality_{side}"].notna() & (fish[f"quality_{side}"] != "")]
+        per_image = labelled.groupby("pair").size().reindex(truth["pair"].unique(), fill_value=0)
+        mix = labelled[f"quality_{side}"].value_counts(normalize=True)
+        kp = truth[truth.set_index(["pair", "fish"]).index.isin(labelled.set_index(["pair", "fish"]).index)]
+        width = (labelled[f"x2_{side}"] - labelled[f"x1_{side}"]).clip(lower=0)
+        height = (labelled[f"y2_{side}"] - labelled[f"y1_{side}"]).clip(lower=0)
+        out[side] = {
+            "fish_per_image": {"mean": round(float(per_image.mean()), 2), "min": int(per_image.min()), "max": int(per_image.max())},
+            "quality_mix": {q: round(float(mix.get(q, 0.0)), 3) for q in QUALITY_CLASSES},
+            "blur_px": _quantiles(labelled[f"blur_px_{side}"]),
+            "defocus_px": _quantiles(labelled[f"defocus_px_{side}"]),
+            "contrast": _quantiles(labelled[f"contrast_{side}"]),
+            "box_long_side_px": _quantiles(np.maximum(width, height)),
+            "keypoint_visible": {k: round(float(kp.loc[kp.keypoint == k, f"visible_{side}"].mean()), 3) for k in KEYPOINTS},
+            "occluded": _quantiles(labelled[f"occluded_{side}"]),
+        }
+    out["length_mm"] = _quantiles(fish["length_mm"])
+    return out
+
+
+def _quantiles(values) -> dict:
+    values = pd.Series(values).dropna()
+    if values.empty:
+        return {}
+    q = np.quantile(values, [0.0, 0.05, 0.5, 0.95, 1.0])
+    return dict(zip(("min", "p5", "median", "p95", "max"), (round(float(v), 3) for v in q)))

@@ -1,0 +1,163 @@
+"""fishnb.train: the quality head, the stage-2 loop, and a smoke run of the whole recipe (needs the [train] extra).
+
+The smoke run trains one tiny epoch of each stage on a toy dataset, exports,
+and checks the ONNX model in fishnb.detect: layout, metadata, and that its
+boxes and keypoints are those of ultralytics' own predictor on the stage-1
+weights (stage 2 leaves them untouched).
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("ultralytics")
+pytest.importorskip("onnx")
+
+import fishnb.train  # noqa: E402,F401  (offline switches before ultralytics is imported)
+from fishnb.detect import detect, load_detector  # noqa: E402
+from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES  # noqa: E402
+from tests.train_cases import toy_dataset  # noqa: E402
+
+IMGSZ = 256
+
+
+@pytest.fixture(scope="module")
+def pose_model():
+    from ultralytics.nn.tasks import PoseModel
+
+    torch.manual_seed(0)
+    return PoseModel("yolo11n-pose.yaml", nc=1, data_kpt_shape=(5, 3), verbose=False).eval()
+
+
+def test_quality_head_keeps_the_pose_outputs_and_adds_probabilities(pose_model):
+    from fishnb.train.head import QualityPose, attach_quality_head
+
+    x = torch.rand(2, 3, 128, 160)
+    with torch.no_grad():
+        before, _ = pose_model(x)
+        head = attach_quality_head(pose_model)
+        after, raw = pose_model(x)
+        assert isinstance(pose_model.model[-1], QualityPose) and attach_quality_head(pose_model) is head
+        torch.testing.assert_close(before, after)
+        assert raw["quality"].shape == (2, 3, before.shape[2])
+        head.export = True
+        try:
+            exported = pose_model(x)
+        finally:
+            head.export = False
+    assert exported.shape == (2, 4 + 1 + 15 + 3, before.shape[2])
+    torch.testing.assert_close(exported[:, -3:].sum(dim=1), torch.ones(2, before.shape[2]))
+    assert len(head.cv5) == 3 and all(branch[-1].out_channels == 3 for branch in head.cv5)
+
+
+def test_stage2_learns_a_quality_that_the_features_show():
+    """Quality given by the sign of one feature channel: the head alone must learn it; the rest stays frozen."""
+    from fishnb.train.head import QualityPose
+    from fishnb.train.stage2 import CachedImage, train_quality_head
+
+    generator = torch.Generator().manual_seed(0)
+    ch, sizes = (16, 32, 64), (16, 8, 4)
+    head = QualityPose(1, (5, 3), 16, False, ch)
+    frozen = {k: v.clone() for k, v in head.state_dict().items() if not k.startswith("cv5.")}
+    cached = []
+    for _ in range(24):
+        feats = [torch.randn(c, s, s, generator=generator) for c, s in zip(ch, sizes)]
+        quality = torch.randint(0, 3, (sizes[0] * sizes[0],), generator=generator)
+        feats[0][0] = (quality.view(sizes[0], sizes[0]).float() - 1) * 3  # channel 0 of the finest scale tells
+        anchors = torch.arange(sizes[0] * sizes[0])
+        cached.append(CachedImage([f.half() for f in feats], anchors, quality))
+    history = train_quality_head(head, cached, epochs=25, batch=8, lr=1e-2, log=lambda *_: None)
+    assert history[-1]["anchor_accuracy"] > 0.9 and history[-1]["loss"] < history[0]["loss"]
+    for key, value in head.state_dict().items():
+        if key in frozen:
+            torch.testing.assert_close(value, frozen[key])
+
+
+def test_evaluation_metrics_on_known_cases():
+    from fishnb.train.evaluate import box_iou, greedy_correct, keypoint_similarity
+    from fishnb.train.dataset import LabelledImage
+
+    a = np.array([[0, 0, 10, 10], [20, 20, 30, 30]], float)
+    b = np.array([[0, 0, 10, 5], [100, 100, 110, 110]], float)
+    np.testing.assert_allclose(box_iou(a, b), [[0.5, 0], [0, 0]], atol=1e-9)
+    correct = greedy_correct(np.array([[0.9, 0.8], [0.0, 0.6]]), np.array([0.5, 0.7]))
+    assert correct.tolist() == [[True, True], [True, False]]  # the second prediction gets the second truth at 0.5 only
+    keypoints = np.zeros((1, 5, 2))
+    truth = LabelledImage(None, (100, 100), np.array([[0, 0, 10, 10.0]]), keypoints, np.full((1, 5), 2), np.array([2]))
+    np.testing.assert_allclose(keypoint_similarity(truth, keypoints), [[1.0]], atol=1e-6)
+    assert keypoint_similarity(truth, keypoints + 50)[0, 0] < 1e-6
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    from fishnb.train.__main__ import main
+
+    root = tmp_path_factory.mktemp("train")
+    rng = np.random.default_rng(0)
+    train = toy_dataset(root / "toy", rng, pairs=4)
+    held_out = toy_dataset(root / "held_out", rng, pairs=2)
+    run = root / "run"
+    argv = ["--data", str(train), "--eval", str(held_out), "--out", str(run), "--imgsz", str(IMGSZ), "--crop", "160",
+            "--epochs", "1", "--batch", "4", "--val-fraction", "0.25", "--quality-epochs", "1", "--quality-batch", "4",
+            "--model-out", str(root / "published" / "toy.onnx")]
+    assert main(argv) == 0
+    return run, train, root / "published"
+
+
+def test_smoke_run_exports_a_model_that_fishnb_detect_accepts(smoke_run):
+    run, train, published = smoke_run
+    model = load_detector(run / "model.onnx")
+    assert model.input_size == (IMGSZ, IMGSZ) and model.fixed_batch is None
+    assert model.keypoints == KEYPOINTS and model.quality_classes == QUALITY_CLASSES
+    assert model.session.get_outputs()[0].shape[1] == 23
+    training = json.loads(model.session.get_modelmeta().custom_metadata_map["fishnb_training"])
+    assert training["stage1"]["epochs"] == 1 and training["stage2"]["epochs"] == 1
+    table = detect(model, sorted((train / "images" / "left").glob("*.png"))[:2], conf=0.0001)
+    assert table[["p_low", "p_medium", "p_high"]].sum(axis=1).sub(1).abs().max() < 1e-4
+    for name in ("model.onnx", "summary.json", "summary.md", "stage2/quality_head.pt", "stage1/weights/best.pt"):
+        assert (run / name).is_file(), name
+    assert {p.name for p in published.iterdir()} == {"toy.onnx", "toy.json", "toy.md"}
+
+
+def test_smoke_run_summary(smoke_run):
+    run, _, _ = smoke_run
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["train_datasets"][0]["images"] == 8 and summary["crops"]["val"] == 2
+    assert summary["command"].startswith("python -m fishnb.train --data")
+    metrics = summary["evaluation"]["toy"]
+    assert metrics["images"] == 4 and metrics["fish"] == 12
+    for key in ("pose_map50", "pose_map50_95", "recall50_high_medium", "quality_confusion_per_predicted"):
+        assert key in metrics
+    assert "Held-out metrics" in (run / "summary.md").read_text()
+
+
+def test_onnx_detections_are_ultralytics_predictions(smoke_run):
+    """Same boxes and keypoints as ultralytics' predictor on the stage-1 weights, shifted to pixel centres.
+
+    The predictor letterboxes a PyTorch model to the stride-multiple rectangle, as fishnb.detect does by default.
+    An untrained model scores many anchors almost alike, so NMS is switched off (iou 1) to compare anchors, not ties:
+    each of our best ten must be among their best 300.
+    """
+    from ultralytics import YOLO
+
+    run, train, _ = smoke_run
+    image = sorted((train / "images" / "left").glob("*.png"))[0]
+    model = load_detector(run / "model.onnx")
+    ours = detect(model, [image], conf=0.0001, iou=1.0, max_det=10)
+    predictor = YOLO(run / "stage1" / "weights" / "best.pt")
+    theirs = predictor.predict(str(image), imgsz=IMGSZ, conf=0.0001, iou=1.0, max_det=300, verbose=False)[0]
+    their_boxes = theirs.boxes.xyxy.numpy() - 0.5
+    their_keypoints = theirs.keypoints.data.numpy()
+    assert len(ours) == 10
+    their_rows = np.concatenate([their_boxes, their_keypoints[:, :, :2].reshape(len(their_boxes), -1) - 0.5], axis=1)
+    matched = 0
+    for _, row in ours.iterrows():
+        keypoints = np.stack([row[[f"{k}_u", f"{k}_v"]].to_numpy(float) for k in KEYPOINTS]).ravel()
+        distance = np.abs(their_rows - np.concatenate([row[["x1", "y1", "x2", "y2"]].to_numpy(float), keypoints])).max(axis=1)
+        j = int(distance.argmin())
+        if distance[j] < 0.05:
+            matched += 1
+            np.testing.assert_allclose(row["score"], float(theirs.boxes.conf[j]), atol=1e-3)
+    assert matched == 10
