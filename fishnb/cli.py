@@ -122,7 +122,317 @@ def _run_detect(args, timer: StageTimer) -> int:
     return 0
 
 
-_COMMANDS = [_add_lengths, _add_detect]
+def _add_calibrate(sub, common):
+    p = sub.add_parser(
+        "calibrate",
+        parents=[common],
+        help="calibrate the stereo rig and its glass port from checkerboard shots",
+        description="Calibrate both cameras in air (OpenCV), then the glass normal and distance, the stereo pose and "
+        "every board pose jointly through the glass (refraction-aware Levenberg-Marquardt). "
+        "DIR holds air/left, air/right, water/left, water/right; pairs by sorted file name.",
+    )
+    p.add_argument("directory", type=Path, metavar="DIR", help="calibration folder")
+    p.add_argument("--board", required=True, metavar="COLSxROWS", help="inner corners of the checkerboard, e.g. 9x6")
+    p.add_argument("--square-mm", required=True, type=float, help="side of one square (mm)")
+    p.add_argument("--glass-thickness-mm", required=True, type=float, help="measured glass thickness (mm; 0 for a bare water surface)")
+    p.add_argument("--n-glass", type=float, default=1.5, help="refractive index of the glass (default 1.5)")
+    p.add_argument("--n-water", type=float, default=1.333, help="refractive index of the water (default 1.333: fresh, 20 C)")
+    p.add_argument("--glass-distance-mm", type=float, metavar="GUESS", help="rough camera-glass distance; searched for when omitted")
+    p.add_argument("--free-intrinsics", action="store_true", help="refine focal lengths, principal points and distortion under water too")
+    p.add_argument("--loss", choices=("huber", "cauchy", "linear"), default="huber", help="robust loss for stray corners (default huber)")
+    p.add_argument("--out", required=True, type=Path, metavar="RIG.json", help="where to write the rig (the report under 'calibration')")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=_run_calibrate)
+
+
+def _run_calibrate(args, timer: StageTimer) -> int:
+    from fishnb.calibration.board import Board
+    from fishnb.calibration.refractive import Options
+    from fishnb.calibration.session import calibrate_folder, summary
+    from fishnb.rig import save_rig
+
+    board = Board.parse(args.board, args.square_mm)
+    if args.glass_thickness_mm < 0:
+        raise FishnbInputError(f"--glass-thickness-mm must be >= 0, got {args.glass_thickness_mm}")
+    if not (1.0 <= args.n_glass < 3.0 and 1.0 <= args.n_water < 2.0):
+        raise FishnbInputError(f"--n-glass {args.n_glass} / --n-water {args.n_water}: refractive indices must lie between 1 and 2-3")
+    result = calibrate_folder(
+        args.directory, board, args.glass_thickness_mm, args.n_glass, args.n_water,
+        distance_guess_mm=args.glass_distance_mm, options=Options(free_intrinsics=args.free_intrinsics, loss=args.loss),
+        progress=not args.no_progress, timer=timer,
+    )
+    with timer.stage("write"):
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        save_rig(result.rig, args.out)
+    print(summary(result.rig.extra["calibration"]))
+    print(f"rig -> {args.out}")
+    return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels, e.g. 2448x2048, not {text!r}") from None
+    if w < 64 or h < 64:
+        raise argparse.ArgumentTypeError(f"images must be at least 64x64 px, not {text}")
+    return w, h
+
+
+def _int_range(text: str) -> tuple[int, int]:
+    try:
+        low, high = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX, e.g. 20,50, not {text!r}") from None
+    return low, high
+
+
+def _add_synth(sub, common):
+    p = sub.add_parser(
+        "synth",
+        parents=[common],
+        help="render a synthetic aquarium dataset with ground truth",
+        description="Render stereo pairs of a tank of ricefish through the glass (exact refraction), with YOLO-pose labels, "
+        "quality labels, 3D truth and growth over dated sessions; layout in data/README.md.",
+    )
+    p.add_argument("--out", required=True, type=Path, help="dataset folder to write")
+    p.add_argument("--scene", default="noBG", help="noBG (plants, gravel, busy back wall) or wBG (white paper on the back wall)")
+    p.add_argument("--pairs", type=int, default=4, help="stereo pairs in all (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same dataset (default %(default)s)")
+    p.add_argument("--sessions", type=int, default=1, help="dated recording sessions the pairs are split over (default %(default)s)")
+    p.add_argument("--days-between", type=float, default=14.0, help="days between sessions (default %(default)s)")
+    p.add_argument("--start-date", default="2025-03-03", help="ISO date of the first session (default %(default)s)")
+    p.add_argument("--frames", type=int, default=1, help="consecutive frames per clip, in which the fish swim on (default %(default)s)")
+    p.add_argument("--fps", type=float, default=4.0, help="frame rate within a clip (default %(default)s)")
+    p.add_argument("--fish", type=_int_range, default=(20, 50), metavar="MIN,MAX", help="fish placed in view per clip (default 20,50)")
+    p.add_argument("--population", type=int, default=0, help="fish in the tank (default: max(60, 1.5 x MAX))")
+    p.add_argument("--size", type=_size, default=None, metavar="WxH", help="image size; the rig's sensors are resampled (default: the rig's)")
+    p.add_argument("--rig", type=Path, default=None, help="rig.json to render with (default: a random rig of the paper's family from the seed)")
+    p.add_argument("--image-format", default="png", choices=("png", "jpg"), help="image files (default %(default)s; jpg is ~10x smaller)")
+    p.add_argument("--jpeg-quality", type=int, default=92, help="JPEG quality (default %(default)s)")
+    p.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
+    p.add_argument("--keypoints-only", action="store_true", help="write only rig.json, keypoints.csv and lengths_true.csv for `fishnb lengths`")
+    p.add_argument("--noise-px", type=float, default=0.0, help="with --keypoints-only: Gaussian keypoint noise (px)")
+    p.add_argument("--workers", type=int, default=None, help="processes rendering in parallel (default: 1 below 8 pairs, else 2)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=_run_synth)
+
+
+def _run_synth(args, timer: StageTimer) -> int:
+    from fishnb.rig import load_rig
+    from fishnb.synth.dataset import SynthOptions, synthesize
+    from fishnb.synth.keypoints import write_keypoint_sample
+    from fishnb.synth.rig import random_rig, scaled_rig
+
+    with timer.stage("rig"):
+        rig = load_rig(args.rig) if args.rig else None
+    if args.keypoints_only:
+        import numpy as np
+
+        rig = rig or random_rig(np.random.default_rng([args.seed, 0]))
+        rig = scaled_rig(rig, args.size) if args.size else rig
+        with timer.stage("keypoints"):
+            truth = write_keypoint_sample(args.out, rig, n_fish=max(args.fish[0], 1), seed=args.seed, noise_px=args.noise_px)
+        print(f"{len(truth)} fish -> {args.out}/keypoints.csv (rig.json, lengths_true.csv beside it)")
+        return 0
+    options = SynthOptions(
+        scene=args.scene, pairs=args.pairs, seed=args.seed, sessions=args.sessions, days_between=args.days_between,
+        start_date=args.start_date, frames=args.frames, fps=args.fps, fish=tuple(args.fish), population=args.population,
+        image_format=args.image_format, jpeg_quality=args.jpeg_quality,
+    )
+    with timer.stage("synth"):
+        stats = synthesize(
+            args.out, options, rig=rig, size=args.size, overwrite=args.overwrite, progress=not args.no_progress, timer=timer, workers=args.workers
+        )
+    seconds = timer.seconds["synth"]
+    left = stats["left"]
+    mix = ", ".join(f"{q} {v:.0%}" for q, v in left["quality_mix"].items())
+    print(f"{stats['pairs']} pairs -> {args.out} in {seconds:.1f} s ({stats['pairs'] / seconds:.2f} pairs/s)")
+    print(f"left images: {left['fish_per_image']['mean']:.1f} labelled fish per image (min {left['fish_per_image']['min']}, max {left['fish_per_image']['max']}); quality {mix}")
+    return 0
+
+
+def _add_growth(sub, common):
+    p = sub.add_parser(
+        "growth",
+        parents=[common],
+        help="growth statistics and curves from measurement tables",
+        description="Link measurements into tracks, summarise each session's lengths, fit von Bertalanffy and linear growth "
+        "with uncertainties, flag anomalies and compare groups. Tables need session (ISO date) and length_mm; "
+        "fishnb measure's columns (fish, frame, 3D keypoints, quality, ...) are used when present.",
+    )
+    p.add_argument("tables", nargs="+", type=Path, metavar="LENGTHS", help="measurement tables (.csv or .parquet)")
+    p.add_argument("--out", required=True, type=Path, help="folder for growth_fit.json, sessions.csv, tracks.csv, figures, report.md")
+    p.add_argument("--group", default=None, metavar="COLUMN|file", help="compare groups: a column naming the tank/group, or 'file' for one group per table")
+    p.add_argument("--min-quality", default="high", choices=("low", "medium", "high", "off"), help="quality class both views need (default %(default)s)")
+    p.add_argument("--min-aspect", type=float, default=1.5, help="minimum box aspect w/h in both views; 0 = off (default %(default)s)")
+    p.add_argument("--min-angle", type=float, default=45.0, help="minimum angle (deg) of the fish's axis to the optical axis; 0 = off (default %(default)s)")
+    p.add_argument("--max-reprojection", type=float, default=None, metavar="PX", help="drop measurements with a larger reprojection error (default: off)")
+    p.add_argument("--no-link", action="store_true", help="do not link frames into tracks (each measurement counts alone)")
+    p.add_argument("--max-step-mm", type=float, default=12.0, help="track linking: body-centre move per frame (default %(default)s)")
+    p.add_argument("--max-turn-deg", type=float, default=30.0, help="track linking: turn of the fish's axis per frame (default %(default)s)")
+    p.add_argument("--max-gap", type=int, default=2, help="track linking: frames a fish may be missed inside a track (default %(default)s)")
+    p.add_argument("--min-tracks", type=int, default=5, help="tracks a session needs to enter the fit (default %(default)s)")
+    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples per session (default %(default)s)")
+    p.add_argument("--fit-bootstrap", type=int, default=200, help="bootstrap refits of the growth curve (default %(default)s)")
+    p.add_argument("--anomaly-z", type=float, default=2.5, help="z-score beyond which a session is flagged (default %(default)s)")
+    p.add_argument("--absolute-sigma", action="store_true", help="trust the session errors (never scale them by chi2/dof)")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default %(default)s)")
+    p.set_defaults(run=_run_growth)
+
+
+def _run_growth(args, timer: StageTimer) -> int:
+    from fishnb.growth import GrowthOptions, MeasurementFilters, SessionOptions, TrackOptions, analyse_growth, read_measurements
+    from fishnb.growth.report import summary_lines, write_growth_outputs
+
+    if args.bootstrap < 20 or args.fit_bootstrap < 0 or args.min_tracks < 1 or args.max_gap < 0:
+        raise FishnbInputError("--bootstrap must be at least 20, --fit-bootstrap and --max-gap not negative, --min-tracks at least 1")
+    options = GrowthOptions(
+        filters=MeasurementFilters(
+            min_quality=None if args.min_quality == "off" else args.min_quality, min_box_aspect=args.min_aspect or None,
+            min_direction_angle_deg=args.min_angle or None, max_reprojection_px=args.max_reprojection,
+        ),
+        tracks=TrackOptions(link=not args.no_link, max_step_mm=args.max_step_mm, max_turn_deg=args.max_turn_deg, max_gap_frames=args.max_gap),
+        sessions=SessionOptions(n_boot=args.bootstrap, seed=args.seed, min_tracks=args.min_tracks),
+        fit_bootstrap=args.fit_bootstrap, absolute_sigma=args.absolute_sigma, anomaly_z=args.anomaly_z,
+    )
+    with timer.stage("read"):
+        table = read_measurements(args.tables, args.group)
+    print(f"read {len(table)} rows from {len(args.tables)} table(s); groups: {', '.join(table['group'].unique())}", flush=True)
+    with timer.stage("analyse"):
+        analysis = analyse_growth(table, options, progress=lambda line: print(f"  {line} ...", flush=True))
+    with timer.stage("write"):
+        paths = write_growth_outputs(analysis, args.out)
+    print("\n".join(summary_lines(analysis)))
+    print(f"-> {args.out}/: {', '.join(paths)}")
+    return 0
+
+
+def _add_detector_options(p):
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx)")
+    source.add_argument("--oracle-noise-px", type=float, metavar="SIGMA", default=None,
+                        help="instead of the network, ground-truth keypoints (truth.csv) with Gaussian noise of SIGMA px")
+    p.add_argument("--conf", type=float, default=0.25, help="minimum detection score (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the oracle's noise (default %(default)s)")
+
+
+def _detector(args, folder: Path | None):
+    from fishnb.stereo.run import OnnxDetector
+
+    if args.oracle_noise_px is None:
+        return OnnxDetector(args.model, conf=args.conf)
+    from fishnb.detect.oracle import OracleDetector
+    from fishnb.evaluate import read_truth
+
+    if folder is None:
+        raise FishnbInputError("--oracle-noise-px needs a dataset folder with truth.csv (--pairs DIR)")
+    return OracleDetector(read_truth(folder / "truth.csv"), args.oracle_noise_px, args.seed, str(folder / "truth.csv"))
+
+
+def _add_measure(sub, common):
+    p = sub.add_parser(
+        "measure",
+        parents=[common],
+        help="measure fish lengths in stereo pairs (detect, match, refine, filter, triangulate)",
+        description="Detect fish in stereo pairs, match them along refractive epipolar curves, optionally refine the "
+        "keypoints, filter, and triangulate through the glass. One row per matched fish, kept or dropped with the reason.",
+    )
+    p.add_argument("--rig", type=Path, help="rig.json (default: DIR/rig.json with --pairs)")
+    _add_detector_options(p)
+    p.add_argument("--left", type=Path, help="left image of one pair")
+    p.add_argument("--right", type=Path, help="right image of one pair")
+    p.add_argument("--pairs", type=Path, metavar="DIR", help="a folder of pairs: images/left + images/right (or left/ + right/)")
+    p.add_argument("--out", required=True, type=Path, help="output CSV (rows appended pair by pair; .parquet written at the end)")
+    p.add_argument("--filters", default="Qu,Di", help="components to use, any of Qu,Te,Di or none (default %(default)s)")
+    p.add_argument("--session", default="", help="session date (ISO) for these pairs, if the folder's meta.json has none")
+    p.add_argument("--no-resume", action="store_true", help="start again instead of skipping pairs already in --out")
+    p.set_defaults(run=_run_measure)
+
+
+def _run_measure(args, timer: StageTimer) -> int:
+    from dataclasses import replace
+
+    from fishnb.rig import load_rig
+    from fishnb.stereo.config import PipelineConfig
+    from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs
+
+    if (args.pairs is None) == (args.left is None and args.right is None):
+        raise FishnbInputError("give either --left L.png --right R.png or --pairs DIR")
+    if args.pairs is None and (args.left is None or args.right is None):
+        raise FishnbInputError("--left and --right go together")
+    config = PipelineConfig().with_components(args.filters)
+    with timer.stage("setup"):
+        if args.pairs is not None:
+            pairs = find_pairs(args.pairs)
+            rig = load_rig(args.rig or args.pairs / "rig.json")
+        else:
+            if args.rig is None:
+                raise FishnbInputError("--rig RIG.json is needed with --left/--right")
+            pairs = [StereoPair(args.left.stem, args.left, args.right)]
+            rig = load_rig(args.rig)
+        if args.session:
+            pairs = [p if p.session else replace(p, session=args.session) for p in pairs]
+        detector = _detector(args, args.pairs)
+    parquet = args.out.suffix == ".parquet"
+    target = args.out.with_suffix(".partial.csv") if parquet else args.out
+    rows = measure_pairs(rig, pairs, detector, target, config, timer, progress=True, resume=not args.no_resume)
+    if parquet:
+        rows.to_parquet(args.out, index=False)
+        target.unlink()
+    measured = rows[rows["status"] == "measured"] if len(rows) else rows
+    print(f"{len(pairs)} pair(s), {len(rows)} matched fish, {len(measured)} measured with {config.components} -> {args.out}")
+    if len(measured):
+        print(f"length: median {measured['length_mm'].median():.1f} mm, range {measured['length_mm'].min():.1f}-{measured['length_mm'].max():.1f} mm")
+    if not args.timings:
+        print(timer.report())
+    return 0
+
+
+def _add_ablate(sub, common):
+    p = sub.add_parser(
+        "ablate",
+        parents=[common],
+        help="the paper's ablation: all 8 combinations of Qu, Te, Di per scene",
+        description="Run all 8 on/off combinations of the quality filter (Qu), template refinement (Te) and the "
+        "direction filter (Di) on synthetic datasets and compare bad matches and length RMSE with the ground truth.",
+    )
+    p.add_argument("datasets", nargs="+", type=Path, help="dataset folders in the synthetic layout (scene from meta.json)")
+    _add_detector_options(p)
+    p.add_argument("--out", required=True, type=Path, help="output folder: ablation.csv, measurements.csv, figures, timings.json")
+    p.set_defaults(run=_run_ablate)
+
+
+def _run_ablate(args, timer: StageTimer) -> int:
+    import pandas as pd
+
+    from fishnb import plotting
+    from fishnb.evaluate import ABLATION_COLUMNS, ablate_dataset, quality_confusion, read_truth
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    summaries, measurements, confusions = [], [], []
+    for folder in args.datasets:
+        detector = _detector(args, folder)
+        rows, measured, boxes = ablate_dataset(folder, detector, timer=timer)
+        summaries.append(rows)
+        measurements.append(measured)
+        scene = rows["scene"].iloc[0]
+        confusions.append(quality_confusion(boxes, read_truth(folder / "truth.csv")).assign(scene=scene))
+        pd.concat(summaries).to_csv(args.out / "ablation.csv", index=False, columns=[c for c in ABLATION_COLUMNS if c in rows])
+    ablation = pd.concat(summaries, ignore_index=True)
+    pd.concat(measurements, ignore_index=True).to_csv(args.out / "measurements.csv", index=False)
+    pd.concat(confusions).to_csv(args.out / "quality_confusion.csv")
+    for value, name in (("bad_match_pct", "bad_matches"), ("rmse_mm", "rmse")):
+        figure = plotting.ablation_table(ablation, value)
+        figure.savefig(args.out / f"ablation_{name}.png", bbox_inches="tight")
+    timer.write_json(args.out / "timings.json")
+    with pd.option_context("display.width", 140):
+        print(ablation[["scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]].round(2).to_string(index=False))
+    print(f"-> {args.out}/ablation.csv, measurements.csv, quality_confusion.csv, ablation_*.png, timings.json")
+    return 0
+
+
+_COMMANDS = [_add_lengths, _add_detect, _add_calibrate, _add_synth, _add_measure, _add_ablate, _add_growth]
 
 
 def build_parser() -> argparse.ArgumentParser:

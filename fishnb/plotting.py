@@ -167,6 +167,129 @@ def projection_solver_comparison(results: dict):
 
 # ---------------------------------------------------------------- calibration
 
+
+def calibration_shots(images, corners=None, titles=None, columns: int = 2):
+    """Calibration shots side by side, with detected corners (``(k, 2)`` or None per image) drawn over them."""
+    rows = -(-len(images) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 4.2 * rows), squeeze=False)
+    for i, ax in enumerate(axes.flat):
+        ax.axis("off")
+        if i >= len(images):
+            continue
+        ax.imshow(images[i], cmap="gray", vmin=0, vmax=255)
+        uv = None if corners is None else corners[i]
+        if uv is not None:
+            ax.plot(uv[:, 0], uv[:, 1], "-", color="#ff7f0e", lw=0.6)
+            ax.plot(uv[0, 0], uv[0, 1], "o", color="#d62728", ms=5, label="corner 0")
+        if titles is not None:
+            ax.set_title(titles[i] + ("" if uv is not None else " (board not found)"), fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def calibration_view_rms(air_views: list, water_views: list):
+    """RMS reprojection error of every view and camera, in air and through the glass (px)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.5), sharey=True)
+    for ax, views, title in ((axes[0], air_views, "in air (OpenCV)"), (axes[1], water_views, "through the glass (joint fit)")):
+        x = np.arange(len(views))
+        for offset, side, colour in ((-0.2, "left", "#1f77b4"), (0.2, "right", "#ff7f0e")):
+            values = [np.nan if v[f"rms_{side}_px"] is None else v[f"rms_{side}_px"] for v in views]
+            ax.bar(x + offset, values, width=0.4, color=colour, label=side)
+        ax.set_xlabel("view")
+        ax.set_title(title)
+    axes[0].set_ylabel("RMS error (px)")
+    axes[0].legend()
+    fig.tight_layout()
+    return fig
+
+
+def calibration_residuals(errors_before, errors_after, seen):
+    """Corner residuals (px) before and after the joint refinement, both cameras (``(v, 2, k, 2)`` each)."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
+    for ax, errors, title in ((axes[0], errors_before, "start (grid search + PnP)"), (axes[1], errors_after, "after joint refinement")):
+        for c, colour in ((0, "#1f77b4"), (1, "#ff7f0e")):
+            e = np.asarray(errors)[np.asarray(seen)[:, c], c].reshape(-1, 2)
+            ax.plot(e[:, 0], e[:, 1], ".", ms=2, color=colour, alpha=0.5, label=("left", "right")[c])
+        rms = np.sqrt(np.mean(np.sum(np.asarray(errors)[np.asarray(seen)] ** 2, -1)))
+        ax.set_title(f"{title}: RMS {rms:.3f} px")
+        ax.set_xlabel("u error (px)")
+        ax.set_aspect("equal", "datalim")
+    axes[0].set_ylabel("v error (px)")
+    axes[1].legend(markerscale=5)
+    fig.tight_layout()
+    return fig
+
+
+def distance_search(report: dict, true_distance_mm: float | None = None):
+    """Cost of the refraction-aware PnP over the candidate glass distances of the initial grid search."""
+    search = report["initial"]["search"]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    if search is not None:
+        ax.semilogy(search["candidates_mm"], search["cost"], "o-", label="total PnP cost")
+    ax.axvline(report["initial"]["distance_mm"], color="#2ca02c", ls="--", label="start")
+    ax.axvline(report["port"]["distance_mm"], color="#d62728", label="refined")
+    if true_distance_mm is not None:
+        ax.axvline(true_distance_mm, color="k", ls=":", label="truth")
+    ax.set_xscale("log")
+    ax.set_xlabel("camera-glass distance (mm)")
+    ax.set_ylabel("sum of squared residuals (px²)")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def calibration_uncertainty(report: dict):
+    """Standard deviation of each shared parameter and their correlations (Gauss-Newton covariance)."""
+    u = report["uncertainty"]
+    names = u["names"]
+    std = np.array([u["std"][n] for n in names])
+    angular = np.array([n.startswith(("normal", "r")) and not n.startswith("rms") for n in names])
+    shown = np.where(angular, np.degrees(std), std)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [1, 1.1]})
+    axes[0].barh(names, shown, color=np.where(angular, "#9467bd", "#1f77b4"))
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("standard deviation (deg for angles, mm for lengths, px for intrinsics)")
+    axes[0].invert_yaxis()
+    image = axes[1].imshow(np.asarray(u["correlation"]), cmap="RdBu_r", vmin=-1, vmax=1)
+    axes[1].set_xticks(range(len(names)), names, rotation=90, fontsize=7)
+    axes[1].set_yticks(range(len(names)), names, fontsize=7)
+    axes[1].set_title("correlation")
+    fig.colorbar(image, ax=axes[1], shrink=0.8)
+    fig.tight_layout()
+    return fig
+
+
+def length_map(result: dict, key: str = "bias_pct", title: str = "", limit: float | None = None):
+    """A :func:`fishnb.calibration.sensitivity.bias_map` or ``standard_error_map`` as depth × position image."""
+    values = result[key]
+    lateral, depth = result["lateral"], result["depth_mm"]
+    diverging = key.startswith("bias")
+    limit = limit if limit is not None else float(np.nanmax(np.abs(values))) if np.isfinite(values).any() else 1.0
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    image = ax.pcolormesh(lateral, depth, values, shading="nearest", cmap="RdBu_r" if diverging else "viridis",
+                          vmin=-limit if diverging else 0.0, vmax=limit or 1.0)
+    ax.invert_yaxis()
+    ax.set_xlabel("lateral position (fraction of the distance from the cameras)")
+    ax.set_ylabel("depth behind the glass (mm)")
+    label = {"bias_pct": "length bias (%)", "bias_mm": "length bias (mm)", "std_mm": "length std (mm)", "std_pct": "length std (%)"}[key]
+    fig.colorbar(image, ax=ax, label=label)
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def bias_vs_depth(curves: dict, depths_mm):
+    """Length bias (%) against depth, one line per named error (centre of the field of view)."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, bias_pct in curves.items():
+        ax.plot(depths_mm, bias_pct, label=name)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("depth behind the glass (mm)")
+    ax.set_ylabel("length bias (%)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
 # ---------------------------------------------------------------- detection
 
 UNKNOWN_QUALITY_COLOUR = "#7f7f7f"
@@ -244,4 +367,300 @@ def plot_quality_confusion(matrix, title: str = "normalised per predicted class"
 
 # ---------------------------------------------------------------- stereo
 
+
+def ablation_table(ablation, value: str = "rmse_mm"):
+    """The paper's Tables 2/3 as a figure: one row per Qu/Te/Di combination, one column per scene, best in bold."""
+    label = {"rmse_mm": "length RMSE (mm)", "bad_match_pct": "bad matches (%)", "n_measured": "fish measured"}.get(value, value)
+    scenes = list(dict.fromkeys(ablation["scene"]))
+    combos = ablation.drop_duplicates(["Qu", "Te", "Di"])[["Qu", "Te", "Di"]].to_numpy()
+    cells, bold = [], []
+    for qu, te, di in combos:
+        row = ["X" if qu else "", "X" if te else "", "X" if di else ""]
+        for scene in scenes:
+            hit = ablation[(ablation.scene == scene) & (ablation.Qu == qu) & (ablation.Te == te) & (ablation.Di == di)]
+            number = hit[value].iloc[0] if len(hit) else np.nan
+            row.append("-" if not np.isfinite(number) else f"{number:.2f}")
+        cells.append(row)
+    for k, scene in enumerate(scenes):
+        values = ablation[ablation.scene == scene][value].to_numpy(float)
+        best = np.nanargmin(values) if value != "n_measured" and np.isfinite(values).any() else None
+        bold.append(best)
+    fig, ax = plt.subplots(figsize=(2.2 + 1.4 * len(scenes), 0.45 * len(cells) + 1.0))
+    ax.axis("off")
+    table = ax.table(cellText=cells, colLabels=["Qu", "Te", "Di", *scenes], loc="center", cellLoc="center")
+    table.scale(1, 1.3)
+    for k, best in enumerate(bold):
+        if best is not None:
+            table[best + 1, 3 + k].set_text_props(fontweight="bold")
+    ax.set_title(label)
+    fig.tight_layout()
+    return fig
+
+
+def ablation_bars(ablation, values=("bad_match_pct", "rmse_mm", "n_measured")):
+    """Grouped bars of the ablation per scene, one panel per number."""
+    names = ["+".join(c for c, on in zip(("Qu", "Te", "Di"), flags) if on) or "none" for flags in ablation[["Qu", "Te", "Di"]].to_numpy()]
+    ablation = ablation.assign(config=names)
+    scenes = list(dict.fromkeys(ablation["scene"]))
+    configs = list(dict.fromkeys(names))
+    fig, axes = plt.subplots(1, len(values), figsize=(4.5 * len(values), 3.6))
+    width = 0.8 / len(scenes)
+    for ax, value in zip(np.atleast_1d(axes), values):
+        for s, scene in enumerate(scenes):
+            part = ablation[ablation.scene == scene].set_index("config").reindex(configs)
+            ax.bar(np.arange(len(configs)) + s * width, part[value], width, label=scene)
+        ax.set_xticks(np.arange(len(configs)) + 0.4 - width / 2, configs, rotation=45, ha="right")
+        ax.set_title(value)
+    np.atleast_1d(axes)[0].legend()
+    fig.tight_layout()
+    return fig
+
+
+def _show(ax, image_bgr, title=""):
+    ax.imshow(image_bgr[..., ::-1] if image_bgr.ndim == 3 else image_bgr, cmap="gray")
+    ax.set_title(title)
+    ax.set_axis_off()
+
+
+def epipolar_over_detections(rig, image_left, image_right, left, right, pick=None, depth_range_mm=(10.0, 1500.0)):
+    """Left detections (boxes) and, in the right image, the epipolar curves of their box centres over the right boxes."""
+    from fishnb.stereo.matching import box_centres
+
+    pick = np.arange(min(len(left), 8)) if pick is None else np.asarray(pick)
+    centres = box_centres(left.boxes_px[pick])
+    curve = rig.epipolar_curve(centres, depth_range_mm=depth_range_mm)
+    fig, axes = plt.subplots(1, 2, figsize=(14, 6))
+    _show(axes[0], image_left, "left: detections (coloured: curves shown)")
+    _show(axes[1], image_right, "right: epipolar curves of the coloured left box centres")
+    colours = plt.cm.tab10(np.arange(len(pick)) % 10)
+    for ax, det in ((axes[0], left), (axes[1], right)):
+        for box in det.boxes_px:
+            ax.add_patch(plt.Rectangle(box[:2], box[2] - box[0], box[3] - box[1], fill=False, ec="w", lw=0.6))
+    for c, (k, colour) in enumerate(zip(pick, colours)):
+        box = left.boxes_px[k]
+        axes[0].add_patch(plt.Rectangle(box[:2], box[2] - box[0], box[3] - box[1], fill=False, ec=colour, lw=1.5))
+        points = np.asarray(curve.points_px[c])[np.asarray(curve.valid[c])]
+        axes[1].plot(points[:, 0], points[:, 1], color=colour, lw=1.2)
+    width, height = rig.right.size
+    axes[1].set_xlim(0, width)
+    axes[1].set_ylim(height, 0)
+    fig.tight_layout()
+    return fig
+
+
+def matching_costs_figure(costs, matches=None):
+    """Heat maps of the three cost terms and their mean; assigned pairs circled."""
+    terms = (("position", "Lp: epipolar distance / 150"), ("size", "Ls: box size"), ("keypoints", "Lk: keypoint pattern"), ("total", "L = (Lp + Ls + Lk) / 3"))
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4))
+    for ax, (name, title) in zip(axes, terms):
+        values = np.asarray(getattr(costs, name), float)
+        shown = np.where(np.isfinite(values), values, np.nan)
+        image = ax.imshow(shown, cmap="viridis_r", vmin=0, vmax=np.nanpercentile(shown, 95) if np.isfinite(shown).any() else 1)
+        ax.set_title(title)
+        ax.set_xlabel("right detection")
+        ax.set_ylabel("left detection")
+        fig.colorbar(image, ax=ax, shrink=0.7)
+        if matches is not None:
+            ax.scatter(matches.right, matches.left, s=18, facecolors="none", edgecolors="r", lw=0.8)
+    fig.suptitle("Matching costs (white: infinite, beyond the 150 px cap); red circles: greedy assignment")
+    fig.tight_layout()
+    return fig
+
+
+def refinement_before_after(image_left, image_right, uv_left, uv_before, uv_after, uv_true=None, curves=None, n: int = 6, half_px: int = 40):
+    """Crops around keypoints: the left template, and the right search area with the prediction, the refined point and the curve."""
+    n = min(n, len(uv_left))
+    fig, axes = plt.subplots(2, n, figsize=(2.4 * n, 5), squeeze=False)
+    for k in range(n):
+        for row, (image, centre) in enumerate(((image_left, uv_left[k]), (image_right, uv_before[k]))):
+            c = np.rint(centre).astype(int)
+            crop = image[max(c[1] - half_px, 0) : c[1] + half_px + 1, max(c[0] - half_px, 0) : c[0] + half_px + 1]
+            offset = np.array([max(c[0] - half_px, 0), max(c[1] - half_px, 0)])
+            ax = axes[row, k]
+            _show(ax, crop)
+            if row == 0:
+                ax.add_patch(plt.Rectangle(uv_left[k] - offset - 10.5, 21, 21, fill=False, ec="y", lw=1))
+                ax.set_title("template", fontsize=8)
+                continue
+            if curves is not None:
+                points = curves[k] - offset
+                ax.plot(points[:, 0], points[:, 1], color="c", lw=0.8)
+            ax.plot(*(uv_before[k] - offset), "o", mfc="none", mec="orange", label="detector")
+            ax.plot(*(uv_after[k] - offset), "x", color="lime", label="refined")
+            if uv_true is not None:
+                ax.plot(*(uv_true[k] - offset), "+", color="r", label="truth")
+            ax.set_xlim(0, crop.shape[1])
+            ax.set_ylim(crop.shape[0], 0)
+    axes[1, 0].legend(fontsize=6, loc="lower left")
+    fig.suptitle("Template refinement: left template (top), right search area with the epipolar curve (bottom)")
+    fig.tight_layout()
+    return fig
+
+
 # ---------------------------------------------------------------- growth
+
+GROUP_COLOURS = plt.cm.tab10.colors
+
+
+def _growth_band(fit, grid_day):
+    """95 % band of a von Bertalanffy fit's curve from its bootstrap refits (None without them)."""
+    from fishnb.growth import von_bertalanffy_mm
+
+    if fit.bootstrap is None:
+        return None
+    draws = fit.bootstrap.draws[np.isfinite(fit.bootstrap.draws).all(1)]
+    if len(draws) < 10:
+        return None
+    curves = von_bertalanffy_mm(grid_day[None], draws[:, :1], draws[:, 1:2], draws[:, 2:3])
+    return np.quantile(curves, [0.025, 0.975], axis=0)
+
+
+def plot_group_growth(growth, ax=None, colour="tab:blue", label: str | None = None, truth=None, extend_days: float = 0.0):
+    """Session medians (95 % bootstrap intervals) with the von Bertalanffy curve and the straight line of one group.
+
+    The dark band is the curve's 95 % Gauss-Newton band, the light one the
+    band of its bootstrap refits; the line is dashed.  A model that is not
+    the group's preferred one is drawn thin.  Flagged sessions are ringed in
+    red.  ``truth`` = ``(L_inf_mm, k_per_day, t0_day)`` adds the true curve
+    (simulated data).
+    """
+    from fishnb.growth import von_bertalanffy_mm
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig = ax.figure
+    table = growth.sessions
+    used = table[table["in_fit"]]
+    label = label or growth.group
+    grid = np.linspace(table["day"].min(), table["day"].max() + extend_days, 200)
+    vb, line = growth.von_bertalanffy, growth.linear
+    if vb is not None and np.isfinite(vb.values).all():
+        mean, sd = vb.predict(grid)
+        preferred = growth.model == "von_bertalanffy"
+        band = _growth_band(vb, grid)
+        if band is not None:
+            ax.fill_between(grid, band[0], band[1], color=colour, alpha=0.12 if preferred else 0.06, lw=0)
+        ax.fill_between(grid, mean - 1.96 * sd, mean + 1.96 * sd, color=colour, alpha=0.25 if preferred else 0.1, lw=0)
+        ax.plot(grid, mean, color=colour, lw=2 if preferred else 0.8,
+                label=f"{label}: von Bertalanffy L_inf {vb.L_inf_mm:.1f}+-{vb.sd['L_inf_mm']:.1f} mm, k {vb.k_per_day:.4f}+-{vb.sd['k_per_day']:.4f}/day")
+    if line is not None:
+        ax.plot(grid, line.predict(grid)[0], color=colour, ls="--", lw=2 if growth.model == "linear" else 0.8,
+                label=f"{label}: linear {line.slope_mm_per_day:.3f}+-{line.slope_sd:.3f} mm/day")
+    low, high = used["median_mm"] - used["median_ci_low_mm"], used["median_ci_high_mm"] - used["median_mm"]
+    ax.errorbar(used["day"], used["median_mm"], yerr=[low, high], fmt="o", color=colour, capsize=3, ms=5)
+    unused = table[~table["in_fit"]]
+    ax.plot(unused["day"], unused["median_mm"], "o", mfc="none", color=colour, ms=5)
+    for anomaly in growth.anomalies:
+        row = table[table["session"] == anomaly.session].iloc[0]
+        ax.plot(row["day"], row["median_mm"], "o", ms=14, mfc="none", mec="red", mew=1.5)
+        ax.annotate(anomaly.kind.replace("_", " "), (row["day"], row["median_mm"]), xytext=(6, -14), textcoords="offset points", color="red", fontsize=8)
+    if truth is not None:
+        ax.plot(grid, von_bertalanffy_mm(grid, *truth), color="k", ls=":", lw=1.2, label="truth (simulated)")
+    ax.set_xlabel("days since the first session")
+    ax.set_ylabel("median fish length (mm)")
+    ax.legend(fontsize=7, loc="lower right")
+    return fig
+
+
+def plot_growth(analysis, ax=None, truth=None):
+    """The growth curve of every group of an analysis (:func:`fishnb.growth.analyse_growth`) on one axis."""
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+    for (name, growth), colour in zip(analysis.groups.items(), GROUP_COLOURS):
+        plot_group_growth(growth, ax=ax, colour=colour, label=name if len(analysis.groups) > 1 else "fit", truth=truth)
+        truth = None
+    ax.set_title(f"Growth over {analysis.overall.sessions['session'].nunique()} sessions; model: {analysis.overall.model}", fontsize=10)
+    ax.figure.tight_layout()
+    return ax.figure
+
+
+def plot_session_distributions(analysis, bins_mm: float = 2.5, columns: int = 4):
+    """Length distribution of each session (tracks): histogram, KDE, median (solid) and the held-out expectation (dotted).
+
+    One panel per session date; groups overlaid in their colours.
+    """
+    from fishnb.growth import length_kde
+
+    tracks = analysis.tracks
+    sessions = sorted(tracks["session"].unique(), key=lambda s: tracks.loc[tracks["session"] == s, "day"].iloc[0])
+    rows = int(np.ceil(len(sessions) / columns))
+    fig, axes = plt.subplots(rows, min(columns, len(sessions)), figsize=(3.1 * min(columns, len(sessions)), 2.4 * rows),
+                             sharex=True, squeeze=False)
+    low, high = np.nanquantile(tracks["length_mm"], [0.0, 1.0])
+    edges = np.arange(np.floor(low / bins_mm) * bins_mm, high + bins_mm, bins_mm)
+    grid = np.linspace(edges[0], edges[-1], 300)
+    for ax, session in zip(axes.flat, sessions):
+        for (name, growth), colour in zip(analysis.groups.items(), GROUP_COLOURS):
+            lengths = tracks.loc[(tracks["session"] == session) & (tracks["group"] == name), "length_mm"].to_numpy()
+            if len(lengths) == 0:
+                continue
+            ax.hist(lengths, bins=edges, density=True, color=colour, alpha=0.35)
+            if len(lengths) > 1:
+                ax.plot(grid, length_kde(lengths, grid), color=colour, lw=1.2)
+            row = growth.sessions[growth.sessions["session"] == session].iloc[0]
+            ax.axvline(row["median_mm"], color=colour, lw=1.5)
+            if np.isfinite(row["expected_mm"]):
+                ax.axvline(row["expected_mm"], color=colour, lw=1.2, ls=":")
+            flagged = [a.kind for a in growth.anomalies if a.session == session]
+            ax.set_title(f"{session} (n={len(lengths)})" + (" !" if flagged else ""), fontsize=8, color="red" if flagged else "k")
+    for ax in axes.flat[len(sessions):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("length (mm)")
+    fig.suptitle("Track lengths per session: histogram, KDE, median (solid), expected from the other sessions (dotted)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_growth_parameters(fit, truth=None, ax=None):
+    """Bootstrap refits of ``L_inf`` and ``k`` with the Gauss-Newton 1- and 2-sigma ellipses: the identifiability picture.
+
+    A long thin cloud along a falling diagonal means the sessions do not
+    separate a high plateau reached slowly from a low one reached fast.
+    """
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(5, 4))
+    fig = ax.figure
+    if fit.bootstrap is not None:
+        draws = fit.bootstrap.draws
+        ax.plot(draws[:, 0], draws[:, 1], ".", color="tab:blue", alpha=0.4, ms=4, label=f"bootstrap refits ({len(draws)})")
+    covariance = fit.covariance[:2, :2]
+    if np.isfinite(covariance).all():
+        values, vectors = np.linalg.eigh(covariance)
+        circle = np.stack([np.cos(np.linspace(0, 2 * np.pi, 100)), np.sin(np.linspace(0, 2 * np.pi, 100))])
+        for radius, style in ((1.0, "-"), (2.0, "--")):
+            ellipse = vectors @ (radius * np.sqrt(np.maximum(values, 0))[:, None] * circle)
+            ax.plot(fit.L_inf_mm + ellipse[0], fit.k_per_day + ellipse[1], style, color="k", lw=1, label=f"{radius:.0f} sigma (Gauss-Newton)")
+    ax.plot(fit.L_inf_mm, fit.k_per_day, "k+", ms=10)
+    if truth is not None:
+        ax.plot(truth[0], truth[1], "*", color="tab:red", ms=12, label="truth (simulated)")
+    ax.set_xlabel("L_inf (mm)")
+    ax.set_ylabel("k (1/day)")
+    ax.set_title(f"correlation {fit.correlation[0, 1]:+.2f}", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def plot_tracks(measurements, session: str | None = None, clip: str | None = None, ax=None):
+    """Top view (x across, z away from the camera) of the body centres of one clip, one line per linked track."""
+    from fishnb.growth.tracks import body_geometry
+
+    session = session or measurements["session"].iloc[0]
+    part = measurements[measurements["session"] == session]
+    clip = clip if clip is not None else part["clip"].iloc[0]
+    part = part[part["clip"] == clip].sort_values("frame")
+    centre, _ = body_geometry(part)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6, 5))
+    fig = ax.figure
+    labels = part["track"].to_numpy()
+    for n, track in enumerate(dict.fromkeys(labels)):
+        points = centre[labels == track]
+        ax.plot(points[:, 0], points[:, 2], "-o", ms=3, lw=1, color=plt.cm.tab20(n % 20))
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("z, distance from the camera (mm)")
+    ax.set_title(f"session {session}, clip {clip}: {len(set(labels))} tracks from {len(part)} measurements", fontsize=9)
+    ax.set_aspect("equal")
+    fig.tight_layout()
+    return fig

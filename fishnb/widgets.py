@@ -62,6 +62,85 @@ def epipolar_explorer(rig, uv_left, depth_range_mm=(20.0, 1000.0)) -> widgets.VB
 
 # ---------------------------------------------------------------- calibration
 
+
+def length_bias_explorer(rig, depths_mm=None, lateral=None, fish_length_mm: float = 60.0) -> widgets.VBox:
+    """Sliders for calibration errors (glass distance, normal tilt, water temperature and salinity);
+    the map of the length bias they cause over the tank is redrawn.
+
+    The water index follows :func:`fishnb.calibration.sensitivity.water_index`;
+    the rig's own index is taken as the truth, so the sliders show what
+    measuring in water of another temperature or salinity does.
+    """
+    import numpy as np
+
+    from fishnb import plotting
+    from fishnb.calibration import sensitivity
+
+    depths_mm = np.linspace(20.0, 500.0, 25) if depths_mm is None else depths_mm
+    lateral = np.linspace(-0.4, 0.4, 21) if lateral is None else lateral
+    controls = {
+        "distance_error_mm": widgets.FloatSlider(value=1.0, min=-5.0, max=5.0, step=0.25, description="distance mm"),
+        "normal_error_deg": widgets.FloatSlider(value=0.0, min=0.0, max=3.0, step=0.1, description="normal deg"),
+        "temperature_c": widgets.FloatSlider(value=20.0, min=0.0, max=30.0, step=1.0, description="water °C"),
+        "salinity_psu": widgets.FloatSlider(value=0.0, min=0.0, max=35.0, step=1.0, description="salinity ‰"),
+    }
+
+    def draw(distance_error_mm, normal_error_deg, temperature_c, salinity_psu):
+        n_water = sensitivity.water_index(temperature_c, salinity_psu)
+        result = sensitivity.bias_map(
+            rig, depths_mm, lateral, fish_length_mm,
+            distance_error_mm=distance_error_mm, normal_error_deg=normal_error_deg, n_water=n_water,
+        )
+        title = f"{fish_length_mm:.0f} mm fish measured with n_water = {n_water:.4f} (rig: {float(rig.port.n_water):.4f})"
+        return plotting.length_map(result, "bias_pct", title)
+
+    return interactive_figure(draw, controls)
+
 # ---------------------------------------------------------------- stereo
 
 # ---------------------------------------------------------------- growth
+
+
+def growth_explorer(table, options=None, truth=None) -> widgets.VBox:
+    """Filter and tracking controls over a measurement table; the growth curve and its estimates are redrawn.
+
+    ``table`` comes from :func:`fishnb.growth.read_measurements` (or
+    ``check_measurements`` + ``place_in_time``); ``options`` is the starting
+    :class:`fishnb.growth.GrowthOptions`; ``truth = (L_inf_mm, k_per_day,
+    t0_day)`` draws the true curve of simulated data.
+    """
+    from fishnb import plotting
+    from fishnb.errors import FishnbInputError
+    from fishnb.growth import GrowthOptions, analyse_growth
+
+    options = options or GrowthOptions()
+    filters, tracks = options.filters, options.tracks
+    controls = {
+        "min_quality": widgets.Dropdown(options=["off", "low", "medium", "high"], value=filters.min_quality or "off", description="quality >="),
+        "min_aspect": widgets.FloatSlider(value=filters.min_box_aspect or 0.0, min=0.0, max=3.0, step=0.1, description="aspect >="),
+        "min_angle_deg": widgets.FloatSlider(value=filters.min_direction_angle_deg or 0.0, min=0.0, max=80.0, step=5.0, description="angle >="),
+        "link": widgets.Checkbox(value=tracks.link, description="link tracks"),
+    }
+
+    def draw(min_quality, min_aspect, min_angle_deg, link):
+        changed = options.with_changes(
+            filters={"min_quality": None if min_quality == "off" else min_quality, "min_box_aspect": min_aspect or None,
+                     "min_direction_angle_deg": min_angle_deg or None},
+            tracks={"link": link},
+        )
+        try:
+            analysis = analyse_growth(table, changed)
+        except FishnbInputError as err:
+            figure, ax = plt.subplots(figsize=(8, 1.5))
+            ax.text(0.5, 0.5, str(err), ha="center", va="center", wrap=True)
+            ax.set_axis_off()
+            return figure
+        figure = plotting.plot_growth(analysis, truth=truth)
+        overall = analysis.overall
+        estimate = f"{len(analysis.measurements)} measurements, {len(analysis.tracks)} tracks; "
+        if overall.linear is not None:
+            estimate += f"growth {overall.linear.slope_mm_per_day:.3f} +- {overall.linear.slope_sd:.3f} mm/day"
+        figure.axes[0].set_title(f"{estimate}; model: {overall.model}", fontsize=9)
+        return figure
+
+    return interactive_figure(draw, controls)

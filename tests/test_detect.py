@@ -230,6 +230,31 @@ def test_overlay_figure(onnx_model):
     assert plot_quality_distribution(table).axes and plot_quality_confusion(np.eye(3)).axes
 
 
+def test_matching_and_quality_confusion():
+    from fishnb.detect.compare import box_iou, match_boxes, match_labelled, quality_confusion
+
+    a = np.array([[0, 0, 10, 10], [20, 20, 30, 30]], float)
+    b = np.array([[0, 0, 10, 5], [100, 100, 110, 110]], float)
+    np.testing.assert_allclose(box_iou(a, b), [[0.5, 0], [0, 0]], atol=1e-9)
+    # Detections in score order take the best unclaimed fish: the second detection gets the second fish.
+    assert match_boxes(np.array([[0.9, 0.8], [0.2, 0.6]])) == [(0, 0), (1, 1)]
+    assert match_boxes(np.array([[0.9, 0.8], [0.2, 0.4]])) == [(0, 0)]
+    truth_boxes = np.array([[0, 0, 100, 40], [200, 0, 300, 40], [0, 200, 100, 240]], float)
+    rows = []
+    for k, (box, quality) in enumerate(zip(truth_boxes[:2], ["low", "high"])):
+        row = {"image": "a", "detection": k, "x1": box[0] + 2, "y1": box[1], "x2": box[2] + 2, "y2": box[3], "score": 0.9 - k / 10, "quality": quality}
+        row.update({f"{name}_{f}": 5.0 * (f == "u") for name in KEYPOINTS for f in ("u", "v")})
+        rows.append(row)
+    keypoints = np.zeros((3, 5, 2))
+    matched = match_labelled(pd.DataFrame(rows), truth_boxes, np.array([0, 0, 2]), keypoints)
+    assert matched["matched"].tolist() == [True, True, False]
+    np.testing.assert_allclose(matched.loc[:1, "mouth_error_px"], 5.0)
+    confusion = quality_confusion(matched)
+    assert confusion["counts"].tolist() == [[1, 0, 1], [0, 0, 0], [0, 0, 0]]  # the unmatched high fish does not count
+    np.testing.assert_allclose(confusion["per_predicted"][:, 2], [1, 0, 0])
+    np.testing.assert_allclose(confusion["per_labelled"][0], [0.5, 0, 0.5])
+
+
 @pytest.mark.skipif(not SHIPPED_MODEL.is_file(), reason="no shipped model")
 def test_shipped_model_layout():
     model = load_detector()

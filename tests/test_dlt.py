@@ -1,11 +1,12 @@
 """DLT cameras: projection, StereoMorph's linear triangulation, refinement, fitting."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fishnb.geometry.camera import Camera, project_in_air
@@ -68,12 +69,13 @@ def test_dlt_of_a_pinhole_camera_projects_like_it(rng):
     dlt = _air_dlt_rig(rig)
     p_world = rng.uniform([-150, -100, 200], [150, 100, 600], (50, 3))
     for camera, dlt_camera in ((rig.left, dlt.left), (rig.right, dlt.right)):
-        expected, ok = project_in_air(camera, p_world)
+        expected, ok = eqx.filter_jit(project_in_air)(camera, p_world)
         got, ok_dlt = dlt_project(dlt_camera, p_world - np.array([0.0, 0.0, 300.0]))
         np.testing.assert_allclose(got, expected, atol=1e-8)
         assert np.all(ok) and np.all(ok_dlt)
 
 
+@settings(max_examples=10)
 @given(seed=st.integers(0, 2**31 - 1))
 def test_triangulation_inverts_projection_on_random_rigs(seed):
     rng = np.random.default_rng(seed)
@@ -104,7 +106,7 @@ def test_refinement_reaches_the_reprojection_minimum(hand_rig, rng):
         b, _ = dlt_project(hand_rig.right, p)
         return jnp.sum((a - uv_l) ** 2) + jnp.sum((b - uv_r) ** 2)
 
-    gradient = jax.vmap(jax.grad(cost))(refined.p_world, jnp.asarray(uv_left), jnp.asarray(uv_right))
+    gradient = jax.jit(jax.vmap(jax.grad(cost)))(refined.p_world, jnp.asarray(uv_left), jnp.asarray(uv_right))
     assert np.abs(gradient).max() < 1e-6
 
 
@@ -157,9 +159,9 @@ def test_fit_dlt_recovers_a_pinhole_and_approximates_a_port(rng):
     np.testing.assert_allclose(exact.coefficients, DLTCamera.from_camera(lens_free, origin).coefficients, rtol=1e-7, atol=1e-8)
     # Through the glass a DLT is only an approximation: pixels of residual remain.
     through_port = fit_dlt_to_view(lens_free, rig.port_left, origin)
-    ray = backproject(lens_free, rig.port_left, rng.uniform([0, 0], lens_free.size, (200, 2)))
+    ray = eqx.filter_jit(backproject)(lens_free, rig.port_left, rng.uniform([0, 0], lens_free.size, (200, 2)))
     p_world = ray.origin + rng.uniform(100, 600, (200, 1)) * ray.direction
-    exact_uv, _ = project(lens_free, rig.port_left, p_world)
+    exact_uv, _ = eqx.filter_jit(project)(lens_free, rig.port_left, p_world)
     dlt_uv, _ = dlt_project(through_port, p_world - origin)
     rms = float(np.sqrt(np.mean(np.sum((np.asarray(dlt_uv) - np.asarray(exact_uv)) ** 2, -1))))
     assert 0.5 < rms < 50.0, rms

@@ -167,14 +167,15 @@ def test_custom_landmark_prefixes_and_partial_fish(tmp_path):
     for view, shift in (("left", 0.0), ("right", -200.0)):
         (tmp_path / view).mkdir()
         save_stereomorph_shape({"SN_1": [960 + shift, 540], "FK_1": [860 + shift, 540], "SN_2": [900 + shift, 500]}, tmp_path / view / "img.txt")
-    save_stereomorph_shape({"SN_1": [0, 0]}, tmp_path / "left" / "only_left.txt")
     rig = load_stereomorph_calibration(DATA / "stereomorph_cal.txt")
     with pytest.raises(FishnbInputError, match="no landmark is named HT_n or CFP_n.*--landmarks.*FK_1"):
         read_stereomorph_shapes(tmp_path)
+    save_stereomorph_shape({"FK_1": [0, 0]}, tmp_path / "left" / "only_left.txt")
     keypoints = read_stereomorph_shapes(tmp_path, ("SN", "FK"))
     lengths = measure_lengths(rig, check_keypoints(keypoints, "t")).set_index("fish")
     assert lengths.loc["img:1", "length_mm"] == pytest.approx(100.0, abs=1e-9)
     assert np.isnan(lengths.loc["img:2", "length_mm"]) and "no caudal_fin" in lengths.loc["img:2", "reason"]
+    assert lengths.loc["only_left:1", "reason"] == "no mouth keypoint; no caudal_fin keypoint"  # kept, not dropped
 
 
 def test_shapes_folder_errors(tmp_path):

@@ -76,12 +76,9 @@ def test_stage2_learns_a_quality_that_the_features_show():
 
 
 def test_evaluation_metrics_on_known_cases():
-    from fishnb.train.evaluate import box_iou, greedy_correct, keypoint_similarity
     from fishnb.train.dataset import LabelledImage
+    from fishnb.train.evaluate import greedy_correct, keypoint_similarity
 
-    a = np.array([[0, 0, 10, 10], [20, 20, 30, 30]], float)
-    b = np.array([[0, 0, 10, 5], [100, 100, 110, 110]], float)
-    np.testing.assert_allclose(box_iou(a, b), [[0.5, 0], [0, 0]], atol=1e-9)
     correct = greedy_correct(np.array([[0.9, 0.8], [0.0, 0.6]]), np.array([0.5, 0.7]))
     assert correct.tolist() == [[True, True], [True, False]]  # the second prediction gets the second truth at 0.5 only
     keypoints = np.zeros((1, 5, 2))

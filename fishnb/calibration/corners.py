@@ -92,9 +92,6 @@ def detect_corners(image: np.ndarray, board: Board) -> np.ndarray | None:
     scale = min(1.0, DETECT_WIDTH_PX / width)
     small = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else image
     found, corners = cv2.findChessboardCornersSB(small, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
-    if not found and scale < 1:
-        scale = 1.0
-        found, corners = cv2.findChessboardCornersSB(image, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not found:
         return None
     uv = (corners.reshape(-1, 2).astype(np.float64) + 0.5) / scale - 0.5

@@ -133,6 +133,8 @@ def calibrate_water(
             {"left": a, "right": b, "rms_left_px": _value(r[0]), "rms_right_px": _value(r[1]), "depth_mm": float(z)}
             for (a, b), r, z in zip(names, rms_after, depths)
         ],
+        "port": {"normal": np.asarray(rig.port.normal).tolist(), "distance_mm": float(rig.port.distance)},
+        "baseline_mm": rig.baseline_mm,
         "uncertainty": uncertainty,
         "warnings": warnings,
     }
@@ -185,6 +187,38 @@ def detect_folder(directory: Path, board: Board, progress: bool = True, timer: S
     return detections
 
 
+def stack_corners(left: list[Detection], right: list[Detection], board: Board):
+    """Corners ``(v, 2, k, 2)``, found flags ``(v, 2)`` and file names of paired detections."""
+    uv = np.zeros((len(left), 2, board.n_corners, 2))
+    seen = np.zeros((len(left), 2), bool)
+    for i, pair in enumerate(zip(left, right)):
+        for c, d in enumerate(pair):
+            if d.found:
+                uv[i, c], seen[i, c] = d.uv_px, True
+    return uv, seen, [(str(a.path), str(b.path)) for a, b in zip(left, right)]
+
+
+COVERAGE_MARGIN = 0.05  # of the centre-to-corner distance
+
+
+def _coverage_warnings(detections: dict, rig_air: StereoRig) -> list[str]:
+    """Warn where water corners reach farther from the image centre than any in-air corner:
+    there the in-air distortion is extrapolated, and every pixel error feeds the glass distance."""
+    warnings = []
+    for c, side in enumerate(("left", "right")):
+        camera = (rig_air.left, rig_air.right)[c]
+        centre = np.asarray(camera.K)[:2, 2]
+        corner = np.linalg.norm(np.asarray(camera.size) / 2)
+        reach = {m: [np.linalg.norm(d.uv_px - centre, axis=1) / corner for d in detections[m][c] if d.found] for m in ("air", "water")}
+        air, water = (np.concatenate(r) if r else np.zeros(1) for r in (reach["air"], reach["water"]))
+        if np.quantile(water, 0.99) > air.max() + COVERAGE_MARGIN:
+            warnings.append(
+                f"{side} camera: the in-air boards reach {100 * air.max():.0f} % of the way to the image corners, the water boards "
+                f"{100 * water.max():.0f} %; the distortion there is extrapolated: add in-air views near the image corners"
+            )
+    return warnings
+
+
 def calibrate_folder(
     directory,
     board: Board,
@@ -203,16 +237,34 @@ def calibrate_folder(
     with timer.stage("in-air calibration"):
         air = calibrate_in_air(*detections["air"], board)
     left, right = detections["water"]
-    uv = np.zeros((len(left), 2, board.n_corners, 2))
-    seen = np.zeros((len(left), 2), bool)
-    for i, pair in enumerate(zip(left, right)):
-        for c, d in enumerate(pair):
-            if d.found:
-                uv[i, c], seen[i, c] = d.uv_px, True
-    names = [(str(a.path), str(b.path)) for a, b in zip(left, right)]
+    uv, seen, names = stack_corners(left, right, board)
     water = calibrate_water(air.rig, board, uv, seen, thickness_mm, n_glass, n_water, n_air, distance_guess_mm, options, names, timer)
-    water.report["warnings"] = air.warnings + [f"water: board not found in {d.path}" for d in left + right if not d.found] + water.report["warnings"]
+    water.report["warnings"] = air.warnings + _coverage_warnings(detections, air.rig) + [f"water: board not found in {d.path}" for d in left + right if not d.found] + water.report["warnings"]
     water.report["board"] = {"cols": board.cols, "rows": board.rows, "square_mm": board.square_mm}
     water.report["air"] = air.as_dict()
     rig = water.rig.with_extra(calibration=water.report)
     return FolderCalibration(rig, air, water, detections)
+
+
+def summary(report: dict) -> str:
+    """A readable account of a calibration report (what ``fishnb calibrate`` prints)."""
+    u = report["uncertainty"]
+    rms = report["rms_px"]
+    air = report.get("air", {}).get("rms_px", {})
+    n_views = len(report["views"])
+    lines = [
+        f"refinement: {report['status']} after {report['steps']} steps ({report['loss']} loss, intrinsics {'free' if report['free_intrinsics'] else 'fixed'})",
+    ]
+    if air:
+        lines.append(f"in air: RMS left {air['left']:.3f} px, right {air['right']:.3f} px, stereo {air['stereo']:.3f} px")
+    lines += [
+        f"through the glass: {n_views} views, RMS left {rms['left']:.3f} px, right {rms['right']:.3f} px "
+        f"(before refinement {rms['before_refinement']:.3f} px)",
+        f"glass distance {report['port']['distance_mm']:.3f} ± {u['distance_std_mm']:.3f} mm, "
+        f"normal ({', '.join(f'{c:.5f}' for c in report['port']['normal'])}) ± {u['normal_std_deg']:.4f} deg",
+        f"baseline {report['baseline_mm']:.2f} mm, right camera rotation ± {u['right_rotation_std_deg']:.4f} deg",
+    ]
+    start = report["initial"]
+    lines.append(f"start: glass distance {start['distance_mm']:.1f} mm ({'your guess' if start['guess_mm'] is not None else 'grid search'})")
+    lines += [f"warning: {w}" for w in report["warnings"]]
+    return "\n".join(lines)

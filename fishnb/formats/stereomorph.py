@@ -157,23 +157,24 @@ def read_stereomorph_shapes(directory: str | Path, landmarks=DEFAULT_LANDMARKS) 
     """Stereo keypoint table of a StereoMorph shapes folder (see the module docstring).
 
     Columns ``fish, keypoint, u_left, v_left, u_right, v_right, image``; a
-    landmark digitised in one view only has NaN pixels in the other.  Images
-    found in one view only are reported in the error if nothing pairs.
+    landmark digitised in one view only (or in an image of one view only)
+    has NaN pixels in the other, so that its fish is reported unmeasured.
     """
     directory = Path(directory)
     head, tail = landmarks
     left_dir, right_dir = _view_folders(directory)
     left = {p.stem: p for p in left_dir.glob("*.txt")}
     right = {p.stem: p for p in right_dir.glob("*.txt")}
-    images = sorted(set(left) & set(right))
-    if not images:
+    if not set(left) & set(right):
         raise FishnbInputError(
             f"{directory}: no shape file name appears in both {left_dir.name}/ and {right_dir.name}/ "
             f"({len(left)} and {len(right)} .txt files); files pair across views by name"
         )
     rows, seen_names = [], set()
-    for image in images:
-        shape_left, shape_right = load_stereomorph_shape(left[image]), load_stereomorph_shape(right[image])
+    for image in sorted(set(left) | set(right)):
+        # An image digitised in one view only keeps its fish, unmeasured (NaN in the other view).
+        shape_left = load_stereomorph_shape(left[image]) if image in left else {}
+        shape_right = load_stereomorph_shape(right[image]) if image in right else {}
         for name in sorted(set(shape_left) | set(shape_right)):
             seen_names.add(name)
             found = _keypoint_of(name, head, tail)

@@ -220,6 +220,7 @@ def fit_dlt(p_world: Float[Array, "m 3"], uv_px: Float[Array, "m 2"], valid: Boo
     return jnp.linalg.lstsq(A, b)[0]
 
 
+@eqx.filter_jit
 def fit_dlt_to_view(
     camera: Camera,
     port: FlatPort | None,

@@ -35,6 +35,10 @@ from fishnb.rig import StereoRig, rig_to_dict
 BLACK, WHITE, BACKGROUND = 0.08, 0.92, 0.30
 _ROWS_PER_CHUNK = 64  # back-projection batch: bounded memory, one compilation per image width
 _project = eqx.filter_jit(project)
+# Where successive boards are aimed, as fractions of the field of view: the
+# centre, the corners and the edges in turn, so that the corners of the
+# corner grid cover the whole image (the distortion is not extrapolated).
+_REGIONS = ((0, 0), (1, 1), (-1, -1), (1, -1), (-1, 1), (1, 0), (-1, 0), (0, 1), (0, -1))
 
 
 @dataclass(frozen=True)
@@ -198,7 +202,8 @@ def random_board_poses(
 
     Depths are spread evenly over ``depth_mm`` (in a random order): behind
     the water-side glass surface along the normal in water, from the left
-    camera along its axis in air.  Each pose tilts the board by up to
+    camera along its axis in air.  Boards are aimed at the centre, corners
+    and edges of the view in turn.  Each pose tilts the board by up to
     ``max_tilt_deg`` about a random in-plane axis and turns it by up to 15°;
     later candidates are more frontal and central.  Candidates centred
     between the cameras are drawn until the board fits in both images; after
@@ -210,7 +215,8 @@ def random_board_poses(
     views = [(rig.left, port), (rig.right, rig.port_right if in_water else None)]
     depths = rng.permutation(np.linspace(*depth_mm, n))
     Rs, ts, seen = [], [], []
-    for depth in depths:
+    for i, depth in enumerate(depths):
+        target = np.asarray(_REGIONS[i % len(_REGIONS)]) * 0.45
         best = None
         for attempt in range(tries):
             # Later draws are more frontal and more central, so that near boards fit too.
@@ -222,7 +228,7 @@ def random_board_poses(
             R = np.asarray(rotvec_to_matrix(jnp.asarray(axis * tilt + [0.0, 0.0, turn])))
             side = 0.5 if attempt < tries // 2 else rng.choice([0.0, 1.0])
             centre = np.array([side * rig.baseline_mm, 0.0, 0.0]) + (glass + depth) * normal
-            centre[:2] += spread * rng.uniform(-0.35, 0.35, 2) * (glass + depth) * [1.0, 0.75]
+            centre[:2] += spread * (target + rng.uniform(-0.1, 0.1, 2)) * (glass + depth) * [1.0, 0.75]
             t = centre - R @ board.centre()
             visible = [board_fully_visible(camera, p, board, R, t) for camera, p in views]
             if all(visible):

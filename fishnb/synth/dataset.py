@@ -3,7 +3,8 @@
 A dataset is a population of fish filmed in dated sessions; each session
 holds clips of consecutive frames (``frames`` per clip at ``fps``) in which the
 tank (plants, light, camera settings) stays and the fish swim; a new clip
-draws a new tank and puts the fish anew.  Every clip has its own random
+draws a new tank and puts the fish anew.  ``time_s`` counts seconds within a
+session: frames of a clip are ``1 / fps`` apart, clips ``CLIP_GAP_S`` apart.  Every clip has its own random
 stream (``seed``, session, clip), so a dataset is the same on every machine
 and run.  Images are encoded and written by a background thread while the
 next pair renders.
@@ -31,8 +32,10 @@ from fishnb.synth.population import GrowthModel, draw_population, population_tab
 from fishnb.synth.rig import SENSOR_SIZE, random_rig, scaled_rig
 from fishnb.synth.tank import SCENES
 from fishnb.synth.textures import TextureBank
+from fishnb.timing import StageTimer
 
 GENERATOR_VERSION = 1
+CLIP_GAP_S = 60.0  # session time between the end of one clip and the start of the next
 IMAGE_FORMATS = ("png", "jpg")
 TRUTH_COLUMNS = (
     "pair", "session", "clip", "frame", "time_s", "fish", "keypoint", "x", "y", "z",
@@ -107,11 +110,23 @@ def prepare_output(out: Path, overwrite: bool) -> None:
         raise FishnbInputError(f"{out}: cannot write the dataset there ({err.strerror or err}); choose another --out") from None
 
 
+def _image_params(options: SynthOptions) -> list[int]:
+    if options.image_format == "jpg":
+        return [cv2.IMWRITE_JPEG_QUALITY, options.jpeg_quality]
+    # Huffman-only PNG: noisy images gain nothing from LZ77 matching, which costs most of the time.
+    return [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+
+
+def _write_image(path: Path, image: np.ndarray, params: list[int]) -> None:
+    if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params):
+        raise OSError(f"OpenCV could not write {path}")
+
+
 class _Writer:
     """Encodes and writes images on a background thread (OpenCV releases the GIL while encoding)."""
 
-    def __init__(self, image_format: str, jpeg_quality: int):
-        self.params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if image_format == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    def __init__(self, params: list[int]):
+        self.params = params
         self.jobs: queue.Queue = queue.Queue(maxsize=4)
         self.error: Exception | None = None
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -119,10 +134,8 @@ class _Writer:
 
     def _run(self):
         while (job := self.jobs.get()) is not None:
-            path, image = job
             try:
-                if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), self.params):
-                    raise OSError(f"OpenCV could not write {path}")
+                _write_image(*job, self.params)
             except Exception as err:  # reported by put()/close() in the main thread
                 self.error = err
 
@@ -229,14 +242,103 @@ class _Population:
         return FishLook(*(np.asarray(part)[index] for part in self.look))
 
 
-def synthesize(out: str | Path, options: SynthOptions, rig: StereoRig | None = None, size=None, overwrite: bool = False, progress: bool = True) -> dict:
+class _ClipRenderer:
+    """Renders whole clips and writes their images and label files; one per process."""
+
+    def __init__(self, out: Path, options: SynthOptions, rig_json: dict, population: "_Population", writer: "_Writer | None"):
+        from fishnb.rig import rig_from_dict
+
+        self.out, self.options, self.population, self.writer = out, options, population, writer
+        self.rig = rig_from_dict(rig_json)
+        self.views = {side: render.make_view(self.rig, side) for side in SIDES}
+        self.bank = texture_bank(options.seed, self.rig.left.size[0])
+        self.noise = render.NoiseBank(options.seed, self.rig.left.size)
+        self.params = _image_params(options)
+
+    def __call__(self, task: tuple[int, int, int]) -> tuple[list, dict]:
+        """Render clip ``(session, clip, frames)``: per pair ``(name, truth rows, pair meta)``, and stage timings."""
+        session, clip_index, frames = task
+        options, population, timer = self.options, self.population, StageTimer()
+        with timer.stage("synth/scene"):
+            clip_rng = np.random.default_rng([options.seed, 3, session, clip_index])
+            clip = make_clip(clip_rng, self.rig, self.views, options.scene, self.bank)
+            swimmers, look = _place(clip_rng, clip, population, session, options)
+        done = []
+        for frame in range(frames):
+            rng = np.random.default_rng([options.seed, 2, session, clip_index, frame])
+            if frame:
+                with timer.stage("synth/scene"):
+                    swimmers = swim.step(rng, swimmers, clip.tank, 1.0 / options.fps)
+            with timer.stage("synth/render"):
+                result = render_pair(clip, swimmers, look, rng, self.noise)
+            name = pair_name(session, clip_index, frame)
+            with timer.stage("synth/write"):
+                for side in SIDES:
+                    path = self.out / "images" / side / f"{name}.{options.image_format}"
+                    if self.writer is not None:
+                        self.writer.put(path, result.images[side])
+                    else:
+                        _write_image(path, result.images[side], self.params)
+            with timer.stage("synth/tables"):
+                ids = population.ids[swimmers.fish]
+                time_s = clip_index * (options.frames / options.fps + CLIP_GAP_S) + frame / options.fps
+                counts = _label_files(self.out, name, result, ids, {side: self.views[side].size for side in SIDES})
+                rows = _truth_rows(name, population.dates[session], clip_index, frame, time_s, result, ids, swimmers.length_mm, self.rig)
+            done.append((name, rows, _pair_meta(name, session, population, clip_index, frame, time_s, clip, counts)))
+        return done, {name: (timer.seconds[name], timer.calls[name]) for name in timer.seconds}
+
+
+_WORKER: "_ClipRenderer | None" = None
+
+
+def _start_worker(*args) -> None:
+    global _WORKER
+    _WORKER = _ClipRenderer(*args, writer=None)
+
+
+def _work(task):
+    return _WORKER(task)
+
+
+def _clips(options: SynthOptions) -> list[tuple[int, int, int]]:
+    """``(session, clip, frames)`` for every clip, in order."""
+    counts: dict = {}
+    for session, clip, _ in _plan(options):
+        counts[(session, clip)] = counts.get((session, clip), 0) + 1
+    return [(session, clip, frames) for (session, clip), frames in counts.items()]
+
+
+def default_workers(options: SynthOptions) -> int:
+    """Processes to render with: one for a few pairs (start-up dominates), else up to two per machine."""
+    import os
+
+    return 1 if options.pairs < 8 else max(1, min(2, os.cpu_count() or 1))
+
+
+def synthesize(
+    out: str | Path,
+    options: SynthOptions,
+    rig: StereoRig | None = None,
+    size=None,
+    overwrite: bool = False,
+    progress: bool = True,
+    timer: StageTimer | None = None,
+    workers: int | None = None,
+) -> dict:
     """Render a dataset into ``out``; returns its statistics (also written to ``meta.json``).
 
     ``rig`` defaults to a random rig of the paper's family drawn from the
-    seed; ``size = (width, height)`` resamples its sensors (same field of view).
+    seed; ``size = (width, height)`` resamples its sensors (same field of
+    view).  ``workers`` processes render clips in parallel (default
+    :func:`default_workers`); the dataset does not depend on it.  ``timer``
+    collects the time of each stage (``synth/scene``, ``synth/render``,
+    ``synth/tables``, ``synth/write``; summed over workers).
     """
     from tqdm.auto import tqdm
 
+    from fishnb.rig import rig_to_dict
+
+    timer = timer or StageTimer()
     options = options.check()
     out = Path(out)
     prepare_output(out, overwrite)
@@ -246,46 +348,50 @@ def synthesize(out: str | Path, options: SynthOptions, rig: StereoRig | None = N
         raise FishnbInputError("the rig has no glass port: the synthetic aquarium renders through the tank's glass")
     if size is not None:
         rig = scaled_rig(rig, size)
-    save_rig(rig.with_extra(synthetic={"scene": options.scene, "seed": options.seed}), out / "rig.json")
+    rig = rig.with_extra(synthetic={"scene": options.scene, "seed": options.seed})
+    save_rig(rig, out / "rig.json")
     (out / "dataset.yaml").write_text(labels.dataset_yaml(options.scene, options.seed))
     population = _Population(np.random.default_rng([options.seed, 1]), options)
     population_table(population.table, population.days, population.dates).round(6).to_csv(out / "population.csv", index=False)
-    views = {side: render.make_view(rig, side) for side in SIDES}
-    width = rig.left.size[0]
-    bank = TextureBank(options.seed, texel_mm=0.35 * SENSOR_SIZE[0] / width, size=max(64, int(1600 * width / SENSOR_SIZE[0])))
-    noise = render.NoiseBank(options.seed, rig.left.size)
-    sizes = {side: views[side].size for side in SIDES}
-    writer = _Writer(options.image_format, options.jpeg_quality)
+    workers = workers or default_workers(options)
+    setup = (out, options, rig_to_dict(rig), population)
     pairs_meta, truth_path, first = [], out / "truth.csv", True
-    clip_key, clip, swimmers, look = None, None, None, None
+    bar = tqdm(total=options.pairs, desc=f"synth {options.scene}", unit="pair", disable=not progress)
+    pool = writer = None
     try:
-        for session, clip_index, frame in tqdm(_plan(options), desc=f"synth {options.scene}", unit="pair", disable=not progress):
-            rng = np.random.default_rng([options.seed, 2, session, clip_index, frame])
-            if (session, clip_index) != clip_key:
-                clip_rng = np.random.default_rng([options.seed, 3, session, clip_index])
-                clip = make_clip(clip_rng, rig, views, options.scene, bank)
-                swimmers, look = _place(clip_rng, clip, population, session, options)
-                clip_key = (session, clip_index)
-            elif frame:
-                swimmers = swim.step(rng, swimmers, clip.tank, 1.0 / options.fps)
-            result = render_pair(clip, swimmers, look, rng, noise, flicker=float(rng.uniform(0.97, 1.03)))
-            name = pair_name(session, clip_index, frame)
-            for side in SIDES:
-                writer.put(out / "images" / side / f"{name}.{options.image_format}", result.images[side])
-            ids = population.ids[swimmers.fish]
-            time_s = frame / options.fps
-            counts = _label_files(out, name, result, ids, sizes)
-            rows = _truth_rows(name, population.dates[session], clip_index, frame, time_s, result, ids, swimmers.length_mm, rig)
-            rows.to_csv(truth_path, mode="w" if first else "a", header=first, index=False)
-            first = False
-            pairs_meta.append(_pair_meta(name, session, population, clip_index, frame, time_s, clip, counts))
+        if workers > 1:
+            import multiprocessing
+
+            pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_start_worker, initargs=setup)
+            results = pool.imap(_work, _clips(options))
+        else:
+            writer = _Writer(_image_params(options))
+            results = map(_ClipRenderer(*setup, writer=writer), _clips(options))
+        for done, seconds in results:
+            for name, (value, calls) in seconds.items():
+                timer.add(name, value, calls)
+            for _, rows, meta in done:
+                rows.to_csv(truth_path, mode="w" if first else "a", header=first, index=False)
+                first = False
+                pairs_meta.append(meta)
+            bar.update(len(done))
     finally:
-        writer.close()
+        bar.close()
+        if pool is not None:
+            pool.terminate()
+        if writer is not None:
+            with timer.stage("synth/write"):
+                writer.close()
     truth = pd.read_csv(truth_path, keep_default_na=False, na_values=[""])
     stats = statistics(truth)
     meta = _meta(options, rig, population, pairs_meta, stats)
     (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     return stats
+
+
+def texture_bank(seed: int, width_px: int) -> TextureBank:
+    """The process-wide texture bank for images ``width_px`` wide (texels scale with the resolution)."""
+    return TextureBank.shared(seed, texel_mm=0.35 * SENSOR_SIZE[0] / width_px, size=max(64, int(1600 * width_px / SENSOR_SIZE[0])))
 
 
 def _place(rng, clip: Clip, population: _Population, session: int, options: SynthOptions):

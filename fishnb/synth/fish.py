@@ -278,33 +278,34 @@ def fish_mesh(pose: FishPose) -> FishMesh:
 
 
 def random_look(rng: np.random.Generator, length_mm: np.ndarray) -> FishLook:
-    """Colour morphs of Sulawesi ricefish: olive, bronze, bluish and pale fish with coloured fin margins."""
+    """Colour morphs of Sulawesi ricefish: translucent olive, bronze, bluish, pale and dark fish, fins with soft margins."""
     n = len(length_mm)
     morphs = np.array(
         [
             # dorsal, flank, belly (linear RGB)
-            [[0.10, 0.12, 0.06], [0.30, 0.32, 0.20], [0.62, 0.62, 0.56]],  # olive
-            [[0.14, 0.10, 0.05], [0.40, 0.30, 0.17], [0.70, 0.62, 0.50]],  # bronze
-            [[0.05, 0.09, 0.14], [0.16, 0.28, 0.42], [0.55, 0.62, 0.70]],  # bluish (woworae-like)
-            [[0.22, 0.22, 0.18], [0.50, 0.50, 0.44], [0.80, 0.80, 0.76]],  # pale, translucent
-            [[0.05, 0.05, 0.05], [0.14, 0.14, 0.13], [0.40, 0.40, 0.38]],  # dark
+            [[0.06, 0.07, 0.04], [0.17, 0.18, 0.12], [0.42, 0.42, 0.38]],  # olive
+            [[0.08, 0.06, 0.03], [0.22, 0.17, 0.10], [0.46, 0.41, 0.33]],  # bronze
+            [[0.03, 0.05, 0.08], [0.10, 0.15, 0.21], [0.38, 0.42, 0.46]],  # bluish (woworae-like)
+            [[0.12, 0.12, 0.10], [0.27, 0.27, 0.24], [0.52, 0.52, 0.49]],  # pale, translucent
+            [[0.03, 0.03, 0.03], [0.08, 0.08, 0.07], [0.25, 0.25, 0.24]],  # dark
         ]
     )
     pick = rng.choice(len(morphs), n, p=[0.3, 0.2, 0.2, 0.2, 0.1])
-    jitter = rng.lognormal(0.0, 0.18, (n, 1, 3)) * rng.lognormal(0.0, 0.25, (n, 1, 1))
-    colours = np.clip(morphs[pick] * jitter, 0.01, 0.95)
-    margins = np.array([[0.75, 0.55, 0.08], [0.80, 0.20, 0.06], [0.25, 0.45, 0.75], [0.55, 0.55, 0.50]])
+    # Brightness varies a lot between fish, hue only a little.
+    jitter = rng.lognormal(0.0, 0.05, (n, 1, 3)) * rng.lognormal(0.0, 0.3, (n, 1, 1))
+    colours = np.clip(morphs[pick] * jitter, 0.01, 0.9)
+    margins = np.array([[0.55, 0.42, 0.10], [0.55, 0.22, 0.08], [0.22, 0.32, 0.50], [0.40, 0.40, 0.36]])
     small = np.clip((40.0 - length_mm) / 25.0, 0.0, 1.0)
     return FishLook(
         dorsal=colours[:, 0],
         flank=colours[:, 1],
         belly=colours[:, 2],
         stripe=rng.uniform(0.0, 0.6, n),
-        fin=np.clip(colours[:, 1] * rng.uniform(0.8, 1.6, (n, 1)), 0, 1),
-        fin_margin=margins[rng.choice(len(margins), n, p=[0.4, 0.25, 0.15, 0.2])],
-        fin_alpha=rng.uniform(0.25, 0.6, n),
-        caudal_alpha=rng.uniform(0.2, 0.55, n),
-        body_alpha=np.clip(rng.uniform(0.9, 1.0, n) - 0.25 * small * rng.uniform(0.3, 1.0, n), 0.6, 1.0),
-        silver=rng.uniform(0.0, 0.35, n),
+        fin=np.clip(colours[:, 1] * rng.uniform(0.9, 1.5, (n, 1)), 0, 1),
+        fin_margin=margins[rng.choice(len(margins), n, p=[0.4, 0.2, 0.15, 0.25])],
+        fin_alpha=rng.uniform(0.2, 0.55, n),
+        caudal_alpha=rng.uniform(0.15, 0.5, n),
+        body_alpha=np.clip(rng.uniform(0.8, 0.97, n) - 0.25 * small * rng.uniform(0.3, 1.0, n), 0.55, 1.0),
+        silver=rng.uniform(0.0, 0.3, n),
         pattern_seed=rng.integers(0, 2**31, n),
     )

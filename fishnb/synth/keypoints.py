@@ -86,3 +86,28 @@ def keypoint_table(rig, points: np.ndarray, fish_ids=None) -> pd.DataFrame:
             "v_right": uv_right[..., 1].ravel(),
         }
     )
+
+
+def write_keypoint_sample(out, rig, n_fish: int = 12, seed: int = 0, noise_px: float = 0.0) -> pd.DataFrame:
+    """The ``fishnb lengths`` demo: ``out/rig.json``, ``out/keypoints.csv`` and ``out/lengths_true.csv``.
+
+    ``n_fish`` straight fish fully in view of both cameras, their exact
+    keypoint pixels plus Gaussian noise of ``noise_px``; the true lengths
+    (mouth -> caudal fin, mm) go to ``lengths_true.csv``.  Returns the truth.
+    """
+    from pathlib import Path
+
+    from fishnb.rig import save_rig
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng([seed, 4])
+    points, lengths = random_fish_in_view(rig, rng, n_fish)
+    table = keypoint_table(rig, points)
+    pixels = ["u_left", "v_left", "u_right", "v_right"]
+    table[pixels] = (table[pixels] + rng.normal(0.0, noise_px, (len(table), 4))).round(4)
+    truth = pd.DataFrame({"fish": table["fish"].unique(), "length_mm": np.round(lengths, 4)})
+    save_rig(rig, out / "rig.json")
+    table.to_csv(out / "keypoints.csv", index=False)
+    truth.to_csv(out / "lengths_true.csv", index=False)
+    return truth

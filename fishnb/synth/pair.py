@@ -41,7 +41,7 @@ class PairResult(NamedTuple):
     velocity: np.ndarray  # (n, 3) mm/s
 
 
-def render_pair(clip: Clip, swimmers: swim.Swimmers, look: FishLook, rng: np.random.Generator, noise: render.NoiseBank, flicker: float = 1.0) -> PairResult:
+def render_pair(clip: Clip, swimmers: swim.Swimmers, look: FishLook, rng: np.random.Generator, noise: render.NoiseBank) -> PairResult:
     """Render the swimmers (with their looks) into both images of the clip, and measure the truth."""
     tank, rig = clip.tank, clip.rig
     pose = swim.pose(swimmers, tank)
@@ -63,12 +63,12 @@ def render_pair(clip: Clip, swimmers: swim.Swimmers, look: FishLook, rng: np.ran
         image = clip.statics[side].image.copy()
         fish_ids = np.full(image.shape[:2], -1, np.int16)
         layers = render.render_fish(
-            image, clip.statics[side].depth, fish_ids, view, tank, frame, mesh,
+            image, clip.statics[side], fish_ids, view, tank, frame, mesh,
             uv_mesh.reshape(n, n_vertices, 2), ok_mesh, uv_kp.reshape(n, 5, 2), uv_end.reshape(n, 5, 2), water,
         )
         truths[side] = [
             truth.measure(layers[i], uv_kp.reshape(n, 5, 2)[i], kp_depth[i], pose.forward[i], pose.up[i], image, fish_ids, clip.statics[side].depth)
             for i in range(n)
         ]
-        images[side] = render.finish(image, view, tank.optics, rng, noise, flicker)
+        images[side] = render.finish(image, view, tank.optics, rng, noise)
     return PairResult(images, truths, kp, pose, frame.velocity)

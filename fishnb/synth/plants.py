@@ -59,37 +59,32 @@ def ribbon(base, direction0, length, width, droop, twist, rng, n: int = 12) -> n
     """A ribbon leaf from ``base``: its centreline bends by ``droop`` (rad) and its blade twists by ``twist``."""
     up = np.array([0.0, -1.0, 0.0])
     bend_axis = _unit(np.cross(direction0, up + 1e-3)) if abs(direction0 @ up) < 0.999 else np.array([1.0, 0, 0])
-    t = np.linspace(0.0, 1.0, n)
-    points, width_dirs = [base], []
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    d = _unit(direction0 * np.cos(droop * t) + np.cross(bend_axis, direction0) * np.sin(droop * t))
     across0 = _orthogonal(direction0, rng)
-    for i in range(n):
-        angle = droop * t[i]
-        d = direction0 * np.cos(angle) + np.cross(bend_axis, direction0) * np.sin(angle)
-        d = _unit(d)
-        a = twist * t[i]
-        across = across0 * np.cos(a) + np.cross(d, across0) * np.sin(a)
-        across -= (across @ d) * d
-        width_dirs.append(_unit(across))
-        if i:
-            points.append(points[-1] + d * length / (n - 1))
-    points = np.asarray(points)
+    across = across0 * np.cos(twist * t) + np.cross(d, across0) * np.sin(twist * t)
+    across = _unit(across - np.sum(across * d, axis=1, keepdims=True) * d)
+    points = base + np.concatenate([np.zeros((1, 3)), np.cumsum(d[1:] * length / (n - 1), axis=0)])
+    t = t[:, 0]
     half = 0.5 * width * np.minimum(1.0, (1 - t) / 0.25) ** 0.6 * (0.8 + 0.2 * np.minimum(1, t / 0.1))
-    half = np.maximum(half, 0.05 * width)
-    edge = np.asarray(width_dirs) * half[:, None]
+    edge = across * np.maximum(half, 0.05 * width)[:, None]
     return np.concatenate([points + edge, (points - edge)[::-1]])
 
 
-def blade(base, direction, length, width, rng, n: int = 8) -> np.ndarray:
-    """A flat pointed leaf blade from ``base`` along ``direction``."""
-    across = _orthogonal(direction, rng)
+def blades(bases, directions, lengths, widths, rng, n: int = 8) -> np.ndarray:
+    """``(m, 2n, 3)`` flat pointed leaf blades from ``bases`` along unit ``directions``, slightly cupped."""
+    bases, directions = np.atleast_2d(bases), np.atleast_2d(directions)
+    m = len(bases)
+    across = _unit(np.cross(directions, rng.normal(size=(m, 3))))
     t = np.linspace(0.0, 1.0, n)
-    half = 0.5 * width * np.sin(np.pi * np.clip(t, 0, 1)) ** 0.8
-    half[0] = 0.08 * width
-    axis = base + t[:, None] * length * direction
-    # A little curvature out of the blade's plane.
-    normal = np.cross(direction, across)
-    axis = axis + (rng.uniform(-0.15, 0.15) * length * t**2)[:, None] * normal
-    return np.concatenate([axis + half[:, None] * across, (axis - half[:, None] * across)[::-1]])
+    half = 0.5 * np.asarray(widths, float).reshape(m, 1) * np.sin(np.pi * t)[None, :] ** 0.8
+    half[:, 0] = 0.08 * np.asarray(widths, float).reshape(m)
+    lengths = np.asarray(lengths, float).reshape(m, 1)
+    normal = np.cross(directions, across)
+    curl = rng.uniform(-0.15, 0.15, (m, 1)) * lengths * t[None, :] ** 2
+    axis = bases[:, None, :] + (t[None, :] * lengths)[..., None] * directions[:, None, :] + curl[..., None] * normal[:, None, :]
+    edge = half[..., None] * across[:, None, :]
+    return np.concatenate([axis + edge, (axis - edge)[:, ::-1]], axis=1)
 
 
 def _tilted(up_angle_max, rng):
@@ -118,22 +113,24 @@ def stem_plant(base, colour, surface_b, rng, polygons, albedos, sided):
         if height < 30:
             continue
         direction = _tilted(0.25, rng)
-        leaf_length = rng.uniform(10, 30)
-        node_mm = rng.uniform(8, 16)
-        whorl = rng.integers(2, 5)
         polygons.append(ribbon(root, direction, height, rng.uniform(1.5, 3.0), rng.uniform(-0.3, 0.3), 0.0, rng, n=6))
         albedos.append(colour * 0.8)
         sided.append(True)
-        for i, h in enumerate(np.arange(node_mm, height, node_mm)):
-            node = root + direction * h
-            for k in range(whorl):
-                azimuth = 2 * np.pi * k / whorl + i * 0.7
-                out = np.array([np.cos(azimuth), 0.0, np.sin(azimuth)])
-                leaf_dir = _unit(out + direction * rng.uniform(0.3, 1.2))
-                scale = 0.6 + 0.4 * np.sin(np.pi * min(1, h / height))
-                polygons.append(blade(node, leaf_dir, leaf_length * scale, leaf_length * scale * rng.uniform(0.2, 0.4), rng, n=6))
-                albedos.append(colour * rng.uniform(0.8, 1.3, 3))
-                sided.append(True)
+        # Whorls of 2-4 small leaves every 8-16 mm, smaller at the base and the tip.
+        whorl = int(rng.integers(2, 5))
+        node_h = np.arange(rng.uniform(8, 16), height, rng.uniform(8, 16))
+        if len(node_h) == 0:
+            continue
+        node_i = np.repeat(np.arange(len(node_h)), whorl)
+        azimuth = 2 * np.pi * np.tile(np.arange(whorl), len(node_h)) / whorl + 0.7 * node_i
+        out = np.stack([np.cos(azimuth), np.zeros_like(azimuth), np.sin(azimuth)], axis=1)
+        leaf_dir = _unit(out + direction * rng.uniform(0.3, 1.2, (len(out), 1)))
+        h = node_h[node_i]
+        scale = rng.uniform(10, 30) * (0.6 + 0.4 * np.sin(np.pi * np.minimum(1, h / height)))
+        leaves = blades(root + h[:, None] * direction, leaf_dir, scale, scale * rng.uniform(0.2, 0.4, len(h)), rng, n=6)
+        polygons.extend(leaves)
+        albedos.extend(colour * rng.uniform(0.8, 1.3, (len(leaves), 3)))
+        sided.extend([True] * len(leaves))
 
 
 def rosette(base, colour, surface_b, rng, polygons, albedos, sided):
@@ -148,18 +145,19 @@ def rosette(base, colour, surface_b, rng, polygons, albedos, sided):
         albedos.append(colour * 0.7)
         sided.append(True)
         leaf_dir = _unit(direction + _tilted(0.8, rng) * 0.5)
-        polygons.append(blade(tip, leaf_dir, length, length * rng.uniform(0.25, 0.5), rng, n=10))
+        polygons.append(blades(tip, leaf_dir, length, length * rng.uniform(0.25, 0.5), rng, n=10)[0])
         albedos.append(colour * rng.uniform(0.6, 1.1, 3))
         sided.append(True)
 
 
-def rock(centre, radii, colour, rng, polygons, albedos, sided, n_lat: int = 7, n_lon: int = 12):
-    """A lumpy ellipsoid (sunk into the gravel) as outward-facing quads."""
+def rock(centre, radii, colour, rng, polygons, albedos, sided, n_lat: int = 9, n_lon: int = 16):
+    """A lumpy ellipsoid (sunk into the gravel) as outward-facing quads; smooth low-order lumps."""
     lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat)
     lon = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
-    lumps = 1 + 0.15 * rng.normal(size=(n_lat, n_lon))
-    lumps[0] = lumps[0].mean()
-    lumps[-1] = lumps[-1].mean()
+    lumps = np.ones((n_lat, n_lon))
+    for order in (1, 2, 3):
+        lumps += 0.1 / order * rng.normal() * np.cos(lat)[:, None] ** order * np.cos(order * lon + rng.uniform(0, 2 * np.pi))[None, :]
+    lumps += 0.03 * rng.normal(size=(n_lat, n_lon)) * np.cos(lat)[:, None]
     x = np.cos(lat)[:, None] * np.cos(lon)[None, :]
     z = np.cos(lat)[:, None] * np.sin(lon)[None, :]
     y = np.sin(lat)[:, None] * np.ones_like(lon)[None, :]
@@ -168,7 +166,7 @@ def rock(centre, radii, colour, rng, polygons, albedos, sided, n_lat: int = 7, n
         for j in range(n_lon):
             j1 = (j + 1) % n_lon
             polygons.append(np.stack([grid[i, j], grid[i, j1], grid[i + 1, j1], grid[i + 1, j]]))
-            albedos.append(colour * rng.uniform(0.75, 1.25))
+            albedos.append(colour * rng.uniform(0.85, 1.15))
             sided.append(False)
 
 
@@ -205,20 +203,21 @@ def random_props(rng: np.random.Generator, tank, lateral_range) -> Props:
     white = tank.scene == "wBG"
     n_plants = rng.integers(2, 7) if white else rng.integers(5, 12)
     for i in range(n_plants):
-        near = i == 0 and rng.uniform() < 0.4
-        depth = rng.uniform(60, 150) if near else tank.back_mm - rng.uniform(10, 0.7 * tank.back_mm) ** 1.0
+        # Now and then one plant stands close to the glass (large and out of focus).
+        near = i == 0 and rng.uniform() < 0.25
+        depth = rng.uniform(60, 160) if near else tank.back_mm - rng.uniform(10, 0.55 * tank.back_mm)
         a_min, a_max = lateral_range(depth)
         a = rng.uniform(a_min - 30, a_max + 30)
         base = np.array([a, tank.floor_b(depth) + 5, depth])
         colour = GREENS[rng.integers(len(GREENS))] * rng.uniform(0.7, 1.4)
-        form = rng.choice([vallisneria, stem_plant, rosette], p=[0.4, 0.35, 0.25])
+        form = vallisneria if near else rng.choice([vallisneria, stem_plant, rosette], p=[0.4, 0.35, 0.25])
         form(base, colour, tank.surface_mm, rng, polygons, albedos, sided)
     for _ in range(rng.integers(0, 3 if white else 5)):
         depth = rng.uniform(150, tank.back_mm - 20)
         a_min, a_max = lateral_range(depth)
-        radii = rng.uniform(15, 70) * np.array([1, rng.uniform(0.4, 0.8), rng.uniform(0.6, 1.0)])
+        radii = rng.uniform(10, 45) * np.array([1, rng.uniform(0.4, 0.8), rng.uniform(0.6, 1.0)])
         centre = np.array([rng.uniform(a_min, a_max), tank.floor_b(depth) + 0.3 * radii[1], depth])
-        grey = rng.uniform(0.08, 0.35) * np.array([1.0, rng.uniform(0.9, 1.0), rng.uniform(0.75, 1.0)])
+        grey = rng.uniform(0.05, 0.2) * np.array([1.0, rng.uniform(0.9, 1.0), rng.uniform(0.75, 1.0)])
         rock(centre, radii, grey, rng, polygons, albedos, sided)
     for _ in range(rng.integers(0, 2 if white else 3)):
         depth = rng.uniform(150, tank.back_mm - 30)

@@ -30,6 +30,7 @@ import numpy as np
 
 from fishnb.geometry.port import camera_glass_distance
 from fishnb.synth.batch import backproject_rays
+from fishnb.synth.fish import N_STATIONS as N_STATIONS_FOR_SMOOTHING
 from fishnb.synth.fish import FishLook, FishMesh, FishPose, fish_mesh
 from fishnb.synth.tank import Tank
 
@@ -121,10 +122,27 @@ def defocus_sigma_px(view: View, depth_mm, optics) -> np.ndarray:
 
 
 class Static(NamedTuple):
-    """The rendered static scene of one camera: display image and the props' depth buffer."""
+    """The rendered static scene of one camera.
+
+    ``image`` holds the planes and the props in focus range; props so near
+    that their defocus exceeds ``NEAR_DEFOCUS_PX`` are in ``near_rgb`` /
+    ``near_alpha`` (premultiplied, blurred by their defocus), to be laid over
+    the fish farther than ``near_depth_mm``.  ``depth`` is the tank depth of the
+    nearest prop per pixel (inf where none), ``depth_far`` the same without
+    the near props (fish are cut sharply only by those).
+    """
 
     image: np.ndarray  # (H, W, 3) uint8 RGB
-    depth: np.ndarray  # (H, W) float32 tank depth of the nearest prop, inf where none
+    depth: np.ndarray  # (H, W) float32
+    depth_far: np.ndarray  # (H, W) float32
+    near_rgb: np.ndarray | None  # (H, W, 3) float32 premultiplied
+    near_alpha: np.ndarray | None  # (H, W, 1) float32
+    near_depth_mm: float
+    near_box: tuple = (0, 0, 0, 0)  # x, y, w, h of the near layer's footprint
+    vignette: np.ndarray | None = None  # (H, W) float32 relative illumination, already applied to ``image``
+
+
+NEAR_DEFOCUS_PX = 2.0
 
 
 def _plane_hits(tank: Tank, view: View):
@@ -167,19 +185,23 @@ def render_planes(tank: Tank, view: View, rng: np.random.Generator) -> np.ndarra
     shade = np.choose(owner_grid, [s for _, _, s in hits])
     factor = (shade[..., None] * light.exposure * light.colour) ** (1 / GAMMA)
     transmission = np.exp(-light.haze_per_mm * t_near)[..., None]
-    gain = cv2.resize((factor * transmission).astype(np.float32), half, interpolation=cv2.INTER_LINEAR)
-    offset = cv2.resize((light.haze_rgb * (1 - transmission)).astype(np.float32), half, interpolation=cv2.INTER_LINEAR)
-    t_half = [cv2.resize(t.astype(np.float32), half, interpolation=cv2.INTER_LINEAR) for t, _, _ in hits]
-    owner = np.argmin(np.stack(t_half), axis=0).astype(np.uint8)
+    depth_grid = tank.frame.from_world(view.grid_origin + np.minimum(t_near, 1e4)[..., None] * view.grid_direction)[..., 2]
+    sigma_grid = defocus_sigma_px(view, depth_grid, tank.optics) / 2
+    # One resize for everything smooth on the grid: 3 ray lengths, gain (3), haze (3), defocus.
+    grid = np.concatenate([np.moveaxis(t_grid, 0, -1), factor * transmission, light.haze_rgb * (1 - transmission), sigma_grid[..., None]], axis=-1)
+    smooth = cv2.resize(grid.astype(np.float32), half, interpolation=cv2.INTER_LINEAR)
+    owner = np.argmin(smooth[..., :3], axis=-1).astype(np.uint8)
+    gain, offset, sigma = smooth[..., 3:6], smooth[..., 6:9], smooth[..., 9]
+    texels = cv2.resize(np.concatenate([texel for _, texel, _ in hits], axis=-1).astype(np.float32), half, interpolation=cv2.INTER_LINEAR)
     image = np.zeros((half[1], half[0], 3), np.uint8)
-    for index, ((_, texel, _), texture) in enumerate(zip(hits, (tank.wall, tank.floor, tank.surface))):
+    for index, texture in enumerate((tank.wall, tank.floor, tank.surface)):
         mask = owner == index
         rows = np.flatnonzero(mask.any(axis=1))
         if len(rows) == 0:
             continue
         r0, r1 = rows[0], rows[-1] + 1
-        maps = cv2.resize(texel.astype(np.float32), half, interpolation=cv2.INTER_LINEAR)[r0:r1]
-        sampled = cv2.remap(texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+        maps = texels[r0:r1, :, 2 * index : 2 * index + 2]
+        sampled = cv2.remap(texture, np.ascontiguousarray(maps[..., 0]), np.ascontiguousarray(maps[..., 1]), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
         cv2.copyTo(sampled, mask[r0:r1].astype(np.uint8), image[r0:r1])
     if light.caustics > 0:
         cells = (half[0] // 96 + 2, half[1] // 96 + 2)
@@ -187,11 +209,19 @@ def render_planes(tank: Tank, view: View, rng: np.random.Generator) -> np.ndarra
         web = np.clip(1 - np.abs(noise[: half[1] // 4 + 1, : half[0] // 4 + 1]) * 6, 0, 1) ** 2
         web = cv2.resize(web, half, interpolation=cv2.INTER_LINEAR)
         gain *= ((1 + light.caustics * web) ** (1 / GAMMA))[..., None]
-    lit = cv2.multiply(image, gain, dtype=cv2.CV_32F)
+    lit = cv2.multiply(image, np.ascontiguousarray(gain), dtype=cv2.CV_32F)
     lit += offset
     result = np.clip(lit, 0, 255).astype(np.uint8)
-    sigma = float(defocus_sigma_px(view, tank.back_mm, tank.optics)) / 2
-    return cv2.GaussianBlur(result, (0, 0), sigma) if sigma > 0.3 else result
+    # Depth of field: blend two blur levels by each pixel's defocus (half-resolution px).
+    low, high = float(np.clip(sigma.min(), 0, 6)), float(np.clip(sigma.max(), 0, 6))
+    sharp = cv2.GaussianBlur(result, (0, 0), low) if low > 0.3 else result
+    if high - low < 0.3:
+        return sharp
+    soft = cv2.GaussianBlur(result, (0, 0), high)
+    weight = ((np.clip(sigma, low, high) - low) / (high - low))[..., None]
+    blended = sharp.astype(np.float32)
+    blended += (soft.astype(np.float32) - blended) * weight
+    return (blended + 0.5).astype(np.uint8)
 
 
 def _polygon_colours(tank: Tank, props, centroid_world, normal_world, view: View) -> np.ndarray:
@@ -204,13 +234,19 @@ def _polygon_colours(tank: Tank, props, centroid_world, normal_world, view: View
 
 
 def render_static(tank: Tank, view: View, uv_props: np.ndarray, ok_props: np.ndarray, rng: np.random.Generator) -> Static:
-    """Planes plus props (projected vertices ``uv_props (V, 2)``, ``ok_props (V,)``) for one camera."""
+    """Planes plus props (projected vertices ``uv_props (V, 2)``, ``ok_props (V,)``) for one camera.
+
+    Props are painted far to near with anti-aliased fills, each in two
+    halves of slightly different shade (a leaf's two sides of the midrib, a
+    facet's two triangles).
+    """
     w, h = view.size
     image = cv2.resize(render_planes(tank, view, rng), (w, h), interpolation=cv2.INTER_LINEAR)
     depth = np.full((h, w), np.inf, np.float32)
+    vignette = (1.0 - tank.optics.vignetting * np.minimum(view.vignette_radius, 1.6) / 1.6).astype(np.float32)
     props = tank.props
     if props.count == 0:
-        return Static(image, depth)
+        return Static(_vignetted(image, vignette), depth, depth, None, None, 0.0, vignette=vignette)
     start = props.start
     vertices_world = tank.frame.to_world(props.vertices)
     counts = np.diff(start)[:, None]
@@ -224,13 +260,57 @@ def render_static(tank: Tank, view: View, uv_props: np.ndarray, ok_props: np.nda
     hi = np.maximum.reduceat(np.where(ok_props[:, None], uv_props, -np.inf), start[:-1], axis=0)
     valid &= (hi[:, 0] > -1) & (hi[:, 1] > -1) & (lo[:, 0] < w) & (lo[:, 1] < h)
     fixed = np.round(np.nan_to_num(uv_props) * 16).astype(np.int32)
+    defocus = defocus_sigma_px(view, centroid_depth, tank.optics)
+    near = valid & (defocus > NEAR_DEFOCUS_PX) & (centroid_depth < tank.optics.focus_depth_mm)
+    near_rgb = near_alpha = None
+    depth_far = depth
+    if near.any():
+        near_rgb = np.zeros((h, w, 3), np.uint8)
+        near_alpha = np.zeros((h, w), np.uint8)
+        depth_far = depth.copy()
+    darker = np.random.default_rng(int(rng.integers(2**31))).uniform(0.7, 0.9, props.count)
     for p in np.argsort(-centroid_depth):
         if not valid[p]:
             continue
         points = fixed[start[p] : start[p + 1]]
-        cv2.fillPoly(image, [points], tuple(float(c) for c in colours[p]), cv2.LINE_AA, 4)
+        halves = _halves(points)
+        target = near_rgb if near[p] else image
+        for half, shade in zip(halves, (1.0, darker[p])):
+            cv2.fillPoly(target, [half], tuple(float(c) * shade for c in colours[p]), cv2.LINE_AA, 4)
+        if near[p]:
+            cv2.fillPoly(near_alpha, [points], 255, cv2.LINE_AA, 4)
+        elif depth_far is not depth:
+            cv2.fillPoly(depth_far, [points], float(centroid_depth[p]), cv2.LINE_8, 4)
         cv2.fillPoly(depth, [points], float(centroid_depth[p]), cv2.LINE_8, 4)
-    return Static(image, depth)
+    near_depth = 0.0
+    if near_rgb is not None:
+        # One blur for the whole near layer, by the near props' typical defocus.
+        sigma = float(np.median(defocus[near]))
+        radius = 2 * int(round(2.45 * sigma)) + 1
+        near_rgb = cv2.stackBlur(near_rgb, (radius, radius)).astype(np.float32) * vignette[..., None]
+        near_alpha = cv2.stackBlur(near_alpha, (radius, radius))
+        box = cv2.boundingRect(near_alpha)
+        near_alpha = near_alpha.astype(np.float32)[..., None] / 255.0
+        near_depth = float(np.median(centroid_depth[near]))
+        return Static(_vignetted(image, vignette), depth, depth_far, near_rgb, near_alpha, near_depth, box, vignette)
+    return Static(_vignetted(image, vignette), depth, depth_far, None, None, 0.0, vignette=vignette)
+
+
+def _vignetted(image: np.ndarray, vignette: np.ndarray) -> np.ndarray:
+    """The lens's fall-off towards the corners, ``image x vignette`` (saturating uint8)."""
+    gain = np.round(255 * vignette).astype(np.uint8)
+    return cv2.multiply(image, cv2.merge([gain, gain, gain]), scale=1 / 255.0)
+
+
+def _halves(points: np.ndarray) -> list[np.ndarray]:
+    """Split a polygon of ``2n`` vertices (one edge out, the other back) along its midline; odd ones stay whole."""
+    count = len(points)
+    if count % 2 or count < 4:
+        return [points]
+    n = count // 2
+    first, second = points[:n], points[n:]
+    middle = (first + second[::-1]) // 2
+    return [np.concatenate([first, middle[::-1]]), np.concatenate([second, middle])]
 
 
 def _newell_normals(vertices: np.ndarray, start: np.ndarray) -> np.ndarray:
@@ -319,7 +399,7 @@ def fish_points(frame: FishFrame, viewer, exposure_s: float) -> tuple[FishMesh, 
 
 def render_fish(
     image: np.ndarray,
-    depth_buffer: np.ndarray,
+    static: Static,
     fish_id_buffer: np.ndarray,
     view: View,
     tank: Tank,
@@ -336,18 +416,20 @@ def render_fish(
     ``uv_mesh (n, V, 2)`` are the exact pixels of the mesh vertices,
     ``uv_kp``/``uv_kp_end (n, 5, 2)`` those of the keypoints at the start and
     end of the exposure, ``water_dir (n, 3)`` the in-water direction of the
-    ray that reaches each fish (from the camera).
+    ray that reaches each fish (from the camera).  The static scene's near
+    layer is laid over when the drawing reaches fish nearer than it.
     """
     w, h = view.size
-    light, optics = tank.lighting, tank.optics
-    pose, look = frame.pose, frame.look
-    n = len(pose.length_mm)
+    n = len(frame.pose.length_mm)
     centre = mesh.vertices.mean(axis=1)
     depth = tank.frame.from_world(centre)[:, 2]
+    defocus = defocus_sigma_px(view, depth, tank.optics)
     layers = [None] * n
-    defocus = defocus_sigma_px(view, depth, optics)
-    normals_body = [_quad_normals(mesh.vertices[i], mesh.body_quads) for i in range(n)]
+    overlay_pending = static.near_rgb is not None
     for order, i in enumerate(np.argsort(-depth)):
+        if overlay_pending and depth[i] < static.near_depth_mm:
+            _overlay(image, static)
+            overlay_pending = False
         if not ok_mesh[i].all():
             continue
         uv = uv_mesh[i]
@@ -361,56 +443,8 @@ def render_fish(
         if x1 <= x0 or y1 <= y0:
             continue
         extent = float(np.linalg.norm(hi - lo))
-        ss = 4 if extent < 60 else 3 if extent < 160 else 2 if extent < 500 else 1
-        while ss > 1 and (x1 - x0) * (y1 - y0) * ss * ss > 6e6:
-            ss -= 1
-        patch = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss, 4), np.float32)
         view_dir = -water_dir[i]
-        vertices = mesh.vertices[i]
-        fixed = _fixed(uv, x0, y0, ss)
-        # Body: front faces only, far to near; fins: both faces, blended.
-        n_body = normals_body[i]
-        body_centres = vertices[mesh.body_quads].mean(axis=1)
-        front = n_body @ view_dir > 0
-        albedo = _body_albedo(look, i, mesh)
-        lambert = np.maximum(n_body @ light.direction, 0.0)
-        half_vec = light.direction + view_dir
-        half_vec /= np.linalg.norm(half_vec)
-        spec = look.silver[i] * np.maximum(n_body @ half_vec, 0.0) ** 16
-        radiance = albedo * (light.ambient + (1 - light.ambient) * lambert)[:, None] * light.colour + spec[:, None]
-        path = max(float(np.linalg.norm(centre[i] - view.centre_world)) - view.h_air_mm - view.thickness_mm, 0.0)
-        body_rgb = haze(to_display(radiance, light.exposure), path, light)
-        fin_centres = vertices[mesh.fin_quads].mean(axis=1)
-        n_fin = _quad_normals(vertices, mesh.fin_quads)
-        fin_albedo = np.where(mesh.fin_edge[:, None] > 0, look.fin_margin[i], look.fin[i])
-        fin_rad = fin_albedo * (light.ambient + (1 - light.ambient) * np.abs(n_fin @ light.direction))[:, None] * light.colour
-        fin_rgb = haze(to_display(fin_rad, light.exposure), path, light)
-        fin_alpha = np.where(mesh.fin_kind == 0, look.caudal_alpha[i], look.fin_alpha[i])
-        fin_alpha = np.clip(fin_alpha * np.where(mesh.fin_edge > 0, 1.5, 1.0) * (0.85 + 0.3 * (np.arange(len(fin_alpha)) % 2)), 0, 1)
-        a_body = float(look.body_alpha[i])
-        items = [(float(c @ view_dir), 0, q) for q, c in zip(np.flatnonzero(front), body_centres[front])]
-        items += [(float(c @ view_dir), 1, q) for q, c in enumerate(fin_centres)]
-        items.sort(key=lambda item: item[0])
-        for _, kind, q in items:
-            if kind == 0:
-                colour = body_rgb[q] * a_body
-                cv2.fillConvexPoly(patch, fixed[mesh.body_quads[q]], (*colour.tolist(), a_body), cv2.LINE_8, 4)
-            else:
-                _blend_polygon(patch, fixed[mesh.fin_quads[q]], fin_rgb[q], float(fin_alpha[q]))
-        for eye in mesh.eyes:
-            # Each disc's vertex order makes its Newell normal point out of the head.
-            eye_normal = _newell_normals(vertices[eye], np.array([0, len(eye)]))[0]
-            if eye_normal @ view_dir < 0.15:
-                continue
-            shade = light.ambient + (1 - light.ambient) * max(0.0, float(eye_normal @ light.direction))
-            iris = haze(to_display(np.array([0.55, 0.52, 0.42]) * shade * light.colour, light.exposure), path, light)
-            pupil = haze(to_display(np.array([0.01, 0.01, 0.012]), light.exposure), path, light)
-            centre_uv = uv[eye].mean(axis=0)
-            cv2.fillConvexPoly(patch, fixed[eye], (*iris.tolist(), 1.0), cv2.LINE_8, 4)
-            inner = centre_uv + 0.55 * (uv[eye] - centre_uv)
-            cv2.fillConvexPoly(patch, _fixed(inner, x0, y0, ss), (*pupil.tolist(), 1.0), cv2.LINE_8, 4)
-        if ss > 1:
-            patch = cv2.resize(patch, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+        patch, front = _rasterise(mesh, i, uv, (x0, y0, x1, y1), extent, view_dir, frame.look, tank, view)
         silhouette = patch[..., 3].copy()
         if defocus[i] > 2.0:
             # A stack blur (triangular, sd = radius / 2.45) costs the same for any radius.
@@ -420,12 +454,14 @@ def render_fish(
         direction = motion / blur if blur > 1e-6 else np.array([1.0, 0.0])
         if blur > 1.0:
             patch = cv2.filter2D(patch, -1, _line_kernel(blur, direction), borderType=cv2.BORDER_CONSTANT)
-        in_front = depth_buffer[y0:y1, x0:x1] < depth[i]
-        patch[in_front] = 0.0
+        patch[static.depth_far[y0:y1, x0:x1] < depth[i]] = 0.0
         alpha = patch[..., 3:4]
         region = image[y0:y1, x0:x1].astype(np.float32)
-        region = region * (1.0 - alpha) + patch[..., :3]
-        image[y0:y1, x0:x1] = np.clip(region + 0.5, 0, 255).astype(np.uint8)
+        region *= 1.0 - alpha
+        if static.vignette is not None:
+            patch[..., :3] *= static.vignette[y0:y1, x0:x1, None]
+        region += patch[..., :3] + 0.5
+        image[y0:y1, x0:x1] = np.clip(region, 0, 255).astype(np.uint8)
         fish_id_buffer[y0:y1, x0:x1][alpha[..., 0] > 0.5] = order
         layers[i] = FishLayer(
             order=order,
@@ -439,20 +475,115 @@ def render_fish(
             view_dir=view_dir,
             depth_mm=float(depth[i]),
         )
+    if overlay_pending:
+        _overlay(image, static)
     return layers
 
 
-def _blend_polygon(patch: np.ndarray, points: np.ndarray, rgb: np.ndarray, alpha: float) -> None:
-    """``patch = patch (1 - a m) + [rgb a, a] m`` for the polygon's mask ``m`` (premultiplied RGBA)."""
+def _overlay(image: np.ndarray, static: Static) -> None:
+    """Lay the blurred near props over the image: ``image (1 - alpha) + rgb`` (within their bounding box)."""
+    x, y, w, h = static.near_box
+    alpha, rgb = static.near_alpha[y : y + h, x : x + w], static.near_rgb[y : y + h, x : x + w]
+    out = image[y : y + h, x : x + w].astype(np.float32)
+    out *= 1.0 - alpha
+    out += rgb + 0.5
+    np.clip(out, 0, 255, out=out)
+    image[y : y + h, x : x + w] = out.astype(np.uint8)
+
+
+def _fish_colours(mesh: FishMesh, i: int, look: FishLook, tank: Tank, view: View, view_dir: np.ndarray):
+    """Display colours of the body quads and the fin quads, and the fins' opacities."""
+    light = tank.lighting
+    vertices = mesh.vertices[i]
+    n_body = _quad_normals(vertices, mesh.body_quads)
+    lambert = np.maximum(n_body @ light.direction, 0.0)
+    half_vec = light.direction + view_dir
+    half_vec /= np.linalg.norm(half_vec)
+    spec = look.silver[i] * np.maximum(n_body @ half_vec, 0.0) ** 16
+    radiance = _body_albedo(look, i, mesh) * (light.ambient + (1 - light.ambient) * lambert)[:, None] * light.colour + spec[:, None]
+    path = max(float(np.linalg.norm(vertices.mean(axis=0) - view.centre_world)) - view.h_air_mm - view.thickness_mm, 0.0)
+    body_rgb = haze(to_display(radiance, light.exposure), path, light)
+    n_fin = _quad_normals(vertices, mesh.fin_quads)
+    # Margins of the median fins carry the morph's colour, softly.
+    fin_albedo = np.where(mesh.fin_edge[:, None] > 0, 0.6 * look.fin_margin[i] + 0.4 * look.fin[i], look.fin[i])
+    fin_rad = fin_albedo * (light.ambient + (1 - light.ambient) * np.abs(n_fin @ light.direction))[:, None] * light.colour
+    fin_rgb = haze(to_display(fin_rad, light.exposure), path, light)
+    fin_alpha = np.where(mesh.fin_kind == 0, look.caudal_alpha[i], look.fin_alpha[i])
+    rays = 0.85 + 0.3 * (np.arange(len(fin_alpha)) % 2)
+    fin_alpha = np.clip(fin_alpha * np.where(mesh.fin_edge > 0, 1.3, 1.0) * rays, 0, 1)
+    return n_body, body_rgb, fin_rgb, fin_alpha, path
+
+
+def _rasterise(mesh: FishMesh, i: int, uv: np.ndarray, box, extent: float, view_dir: np.ndarray, look: FishLook, tank: Tank, view: View):
+    """Premultiplied RGBA patch of fish ``i`` over ``box = (x0, y0, x1, y1)`` and its front-facing body quads.
+
+    Supersampled 1-4x by the fish's size in the image, then box-filtered down;
+    body quads facing the camera are painted far to near, fin quads blended
+    with their opacity in the same order, the eye facing the camera on top.
+    Large fish get their flat facets smoothed (the colour, not the outline).
+    """
+    x0, y0, x1, y1 = box
+    ss = 4 if extent < 60 else 3 if extent < 160 else 2 if extent < 500 else 1
+    while ss > 1 and (x1 - x0) * (y1 - y0) * ss * ss > 6e6:
+        ss -= 1
+    patch = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss, 4), np.float32)
+    vertices = mesh.vertices[i]
+    fixed = _fixed(uv, x0, y0, ss)
+    n_body, body_rgb, fin_rgb, fin_alpha, path = _fish_colours(mesh, i, look, tank, view, view_dir)
+    front = n_body @ view_dir > 0
+    a_body = float(look.body_alpha[i])
+    depth_body = vertices[mesh.body_quads].mean(axis=1) @ view_dir
+    depth_fin = vertices[mesh.fin_quads].mean(axis=1) @ view_dir
+    kinds = np.unique(mesh.fin_kind)
+    depth_kind = np.array([depth_fin[mesh.fin_kind == k].mean() for k in kinds])
+    body_items = np.flatnonzero(front)
+    # Painter's order over front-facing body quads and whole fins (each fin blended at once).
+    order = np.argsort(np.concatenate([depth_body[body_items], depth_kind]))
+    n_front = len(body_items)
+    for k in order:
+        if k < n_front:
+            q = body_items[k]
+            colour = body_rgb[q] * a_body
+            cv2.fillConvexPoly(patch, fixed[mesh.body_quads[q]], (*colour.tolist(), a_body), cv2.LINE_8, 4)
+        else:
+            quads = np.flatnonzero(mesh.fin_kind == kinds[k - n_front])
+            _blend_fin(patch, [fixed[mesh.fin_quads[q]] for q in quads], fin_rgb[quads], fin_alpha[quads])
+    light = tank.lighting
+    for eye in mesh.eyes:
+        # Each disc's vertex order makes its Newell normal point out of the head.
+        eye_normal = _newell_normals(vertices[eye], np.array([0, len(eye)]))[0]
+        if eye_normal @ view_dir < 0.15:
+            continue
+        shade = light.ambient + (1 - light.ambient) * max(0.0, float(eye_normal @ light.direction))
+        iris = haze(to_display(np.array([0.55, 0.52, 0.42]) * shade * light.colour, light.exposure), path, light)
+        pupil = haze(to_display(np.array([0.01, 0.01, 0.012]), light.exposure), path, light)
+        centre_uv = uv[eye].mean(axis=0)
+        cv2.fillConvexPoly(patch, fixed[eye], (*iris.tolist(), 1.0), cv2.LINE_8, 4)
+        inner = centre_uv + 0.55 * (uv[eye] - centre_uv)
+        cv2.fillConvexPoly(patch, _fixed(inner, x0, y0, ss), (*pupil.tolist(), 1.0), cv2.LINE_8, 4)
+    if ss > 1:
+        patch = cv2.resize(patch, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    if extent > 200:
+        # Normalised convolution: smooth colour over ~ a third of a ring spacing, keep the outline.
+        radius = 2 * int(round(2.45 * 0.3 * extent / N_STATIONS_FOR_SMOOTHING)) + 1
+        colour = cv2.stackBlur(patch, (radius, radius))
+        patch[..., :3] = colour[..., :3] / np.maximum(colour[..., 3:4], 1e-3) * patch[..., 3:4]
+    return patch, front
+
+
+def _blend_fin(patch: np.ndarray, polygons: list, rgb: np.ndarray, alpha: np.ndarray) -> None:
+    """Blend a fin's quads (premultiplied RGBA ``patch``): ``patch (1 - m) + [c, m]``, ``m`` the quads' opacities."""
+    points = np.concatenate(polygons)
     lo = np.maximum(points.min(axis=0) // 16, 0)
     hi = np.minimum(points.max(axis=0) // 16 + 2, [patch.shape[1], patch.shape[0]])
     if np.any(hi <= lo):
         return
-    mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.float32)
-    cv2.fillConvexPoly(mask, points - lo * 16, alpha, cv2.LINE_8, 4)
+    layer = np.zeros((hi[1] - lo[1], hi[0] - lo[0], 4), np.float32)
+    for polygon, colour, a in zip(polygons, rgb, alpha):
+        cv2.fillConvexPoly(layer, polygon - lo * 16, (*(colour * a).tolist(), float(a)), cv2.LINE_8, 4)
     roi = patch[lo[1] : hi[1], lo[0] : hi[0]]
-    roi *= 1.0 - mask[..., None]
-    roi += mask[..., None] * np.array([*rgb, 1.0], np.float32)
+    roi *= 1.0 - layer[..., 3:4]
+    roi += layer
 
 
 def _inside_fraction(uv, mesh: FishMesh, front, w, h) -> float:
@@ -479,10 +610,11 @@ class NoiseBank:
     def __init__(self, seed: int, size: tuple[int, int], pad: int = 97):
         rng = np.random.default_rng([seed, 7])
         w, h = size
-        noise = np.empty((h + pad, w + pad, 3), np.float32)
+        # One channel (cv2.randn's scalar sd would fill only the first of three), viewed as RGB.
+        noise = np.empty((h + pad, (w + pad) * 3), np.float32)
         cv2.setRNGSeed(int(rng.integers(2**31)))
         cv2.randn(noise, 0.0, self.SCALE)
-        self.field = np.clip(noise, -127, 127).astype(np.int8)
+        self.field = np.clip(noise, -127, 127).astype(np.int8).reshape(h + pad, w + pad, 3)
         self.pad = pad
 
     def cut(self, rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
@@ -490,18 +622,16 @@ class NoiseBank:
         return self.field[dy : dy + size[1], dx : dx + size[0]]
 
 
-def finish(image: np.ndarray, view: View, optics, rng: np.random.Generator, noise: NoiseBank, flicker: float = 1.0) -> np.ndarray:
-    """Lens blur, vignetting and signal-dependent sensor noise (variance ``g I + r``) on a uint8 RGB image.
+def finish(image: np.ndarray, view: View, optics, rng: np.random.Generator, noise: NoiseBank) -> np.ndarray:
+    """Lens blur and signal-dependent sensor noise (variance ``g I + r``) on a uint8 RGB image.
 
-    Saturating OpenCV integer arithmetic throughout: the noise is
-    ``N(0, 1) x sigma(I)`` with ``sigma`` from a look-up table (1/25 grey-level steps).
+    Saturating OpenCV integer arithmetic: the noise is ``N(0, 1) x sigma(I)``
+    with ``sigma`` from a look-up table (1/25 grey-level steps).  (Vignetting
+    is applied with the static scene, see :func:`render_static`.)
     """
     w, h = view.size
     sigma = optics.psf_sigma_px * w / 2448
-    blurred = cv2.GaussianBlur(image, (0, 0), sigma) if sigma > 0.25 else image
-    radius = np.minimum(view.vignette_radius, 1.6) / 1.6
-    gain = np.clip(255 * (1.0 - optics.vignetting * radius), 0, 255).astype(np.uint8)
-    signal = cv2.multiply(blurred, cv2.merge([gain, gain, gain]), scale=flicker / 255.0, dtype=cv2.CV_8U)
+    signal = cv2.GaussianBlur(image, (0, 0), sigma) if sigma > 0.25 else image
     table = np.clip(np.round(25 * np.sqrt(optics.noise_gain * np.arange(256) + optics.noise_floor)), 0, 255).astype(np.uint8)
     std = cv2.LUT(signal, table)
     grain = cv2.multiply(noise.cut(rng, view.size), std, scale=1 / (25.0 * NoiseBank.SCALE), dtype=cv2.CV_16S)

@@ -99,12 +99,15 @@ def place(rng: np.random.Generator, tank: Tank, view, fish: np.ndarray, length_m
     m = 8 * n + 64
     origin, direction, valid = _random_pixels_rays(rng, view, tank, m)
     far = min(DEPTH_MM[1], tank.back_mm - 8.0)
-    mode = rng.choice(3, m, p=[0.45, 0.25, 0.30])
+    mode = rng.choice(3, m, p=[0.5, 0.25, 0.25])
     depth = np.where(mode == 1, rng.uniform(far - 70, far, m), DEPTH_MM[0] + (far - DEPTH_MM[0]) * np.sqrt(rng.uniform(0, 1, m)))
     t = (depth - origin[:, 2]) / direction[:, 2]
     candidates = origin + t[:, None] * direction
     if len(leaves):
-        near_plant = leaves[rng.integers(len(leaves), size=m)] + rng.normal(0, 20, (m, 3))
+        # Beside or in front of a leaf rather than inside the plant.
+        side = rng.normal(0, 1, (m, 3)) * [1, 0.5, 0]
+        side *= (25 + 35 * rng.uniform(0, 1, (m, 1))) / np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
+        near_plant = leaves[rng.integers(len(leaves), size=m)] + side - [0, 0, 1] * rng.uniform(0, 40, (m, 1))
         use = (mode == 2) & (near_plant[:, 2] > DEPTH_MM[0] + 10) & (near_plant[:, 2] < far - 5)
         candidates[use] = near_plant[use]
     ok = valid & np.isfinite(candidates).all(axis=1)

@@ -119,9 +119,9 @@ def white_paper(rng: np.random.Generator, size: int, texel_mm: float) -> np.ndar
     sheet_px = rng.uniform(210, 297) / texel_mm
     for x in np.arange(rng.uniform(0, sheet_px), size, sheet_px):
         cv2.line(image, (int(x), 0), (int(x + rng.uniform(-20, 20)), size), (float(white[0]) * 0.9,) * 3, max(1, int(0.6 / texel_mm)), cv2.LINE_AA)
-    for _ in range(rng.integers(2, 7)):
+    for _ in range(rng.integers(0, 4)):
         p = rng.uniform(0, size, 4).astype(int)
-        cv2.line(image, (p[0], p[1]), (p[2], p[3]), (float(white[0]) * 0.96,) * 3, max(1, int(2 / texel_mm)), cv2.LINE_AA)
+        cv2.line(image, (p[0], p[1]), (p[2], p[3]), (float(white[0]) * 0.97,) * 3, max(1, int(2 / texel_mm)), cv2.LINE_AA)
     image = cv2.GaussianBlur(image.astype(np.float32), (0, 0), max(0.5, 0.3 / texel_mm))
     return np.clip(image, 0, 255).astype(np.uint8)
 
@@ -129,11 +129,12 @@ def white_paper(rng: np.random.Generator, size: int, texel_mm: float) -> np.ndar
 def water_surface(rng: np.random.Generator, size: int, texel_mm: float) -> np.ndarray:
     """The underside of the water surface: a bright, rippled mirror."""
     ripple = _fractal(rng, size, [25 / texel_mm, 6 / texel_mm], [0.6, 0.4])
-    bright = np.array([170, 185, 175]) * rng.uniform(0.8, 1.1)
+    bright = np.array([175, 182, 178]) * rng.uniform(0.8, 1.1)
     return np.clip(bright[None, None, :] * (1 + 0.25 * ripple[..., None]), 0, 255).astype(np.uint8)
 
 
 _MAKERS = {"gravel": gravel, "busy": busy_wall, "paper": white_paper, "surface": water_surface}
+_SHARED: dict = {}
 
 
 class TextureBank:
@@ -148,15 +149,32 @@ class TextureBank:
         self.seed, self.texel_mm, self.size, self.per_kind = seed, texel_mm, size, per_kind
         self._cache: dict[tuple[str, int], np.ndarray] = {}
 
-    def get(self, kind: str, rng: np.random.Generator) -> np.ndarray:
-        """One texture of ``kind``, flipped, rotated and colour-shifted at random (a new array)."""
-        index = int(rng.integers(self.per_kind))
+    @classmethod
+    def shared(cls, seed: int, texel_mm: float, size: int) -> "TextureBank":
+        """One bank per (seed, texel, size) in a process, so repeated runs do not redraw textures."""
+        key = (seed, round(texel_mm, 9), size)
+        if key not in _SHARED:
+            _SHARED[key] = cls(seed, texel_mm, size)
+        return _SHARED[key]
+
+    def fill(self) -> "TextureBank":
+        """Make every texture now (otherwise each is made the first time it is drawn)."""
+        for kind in KINDS:
+            for index in range(self.per_kind):
+                self._make(kind, index)
+        return self
+
+    def _make(self, kind: str, index: int) -> np.ndarray:
         key = (kind, index)
         if key not in self._cache:
             maker_rng = np.random.default_rng([self.seed, KINDS.index(kind), index])
             self._cache[key] = _MAKERS[kind](maker_rng, self.size, self.texel_mm)
-        image = np.rot90(self._cache[key], int(rng.integers(4)))
+        return self._cache[key]
+
+    def get(self, kind: str, rng: np.random.Generator) -> np.ndarray:
+        """One texture of ``kind``, flipped, rotated and colour-shifted at random (a new array)."""
+        image = np.rot90(self._make(kind, int(rng.integers(self.per_kind))), int(rng.integers(4)))
         if rng.uniform() < 0.5:
             image = image[:, ::-1]
-        gain = rng.uniform(0.85, 1.15) * rng.uniform(0.92, 1.08, 3)
+        gain = rng.uniform(0.85, 1.15) * rng.uniform(0.97, 1.03, 3)
         return cv2.transform(np.ascontiguousarray(image), np.diag(gain).astype(np.float32))

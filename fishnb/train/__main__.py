@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=int, default=2, help="data-loader workers (ultralytics uses none on the CPU)")
     g.add_argument("--device", default="cpu", help="cpu, 0 (first CUDA GPU), ...")
     g.add_argument("--resume", action="store_true", help="continue an interrupted stage 1 from RUN/stage1/weights/last.pt")
+    g.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", type=_setting,
+                   help="more ultralytics training settings, e.g. warmup_epochs=1 scale=0.3 (numbers and true/false are parsed)")
     g.add_argument("--seed", type=int, default=0)
     g = p.add_argument_group("stage 2 (quality head only)")
     g.add_argument("--quality-epochs", type=int, default=30)
@@ -41,6 +43,18 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quality-lr", type=float, default=1e-3)
     g.add_argument("--quality-images", type=int, default=0, help="at most this many training images (0: all; features are cached in memory)")
     return p
+
+
+def _setting(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    for parse in (int, float):
+        try:
+            return key, parse(value)
+        except ValueError:
+            pass
+    return key, {"true": True, "false": False}.get(value.lower(), value)
 
 
 def main(argv=None) -> int:

@@ -19,21 +19,12 @@ import pandas as pd
 from ultralytics.utils.metrics import ap_per_class
 
 from fishnb.detect import detect
-from fishnb.detect.detect import QUALITY_COLUMNS
+from fishnb.detect.compare import box_iou, keypoint_array, match_labelled, quality_confusion
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.train.dataset import LabelledImage
 
 OKS_THRESHOLDS = np.linspace(0.5, 0.95, 10)
 OKS_AREA_FACTOR = 0.53  # ultralytics: labelled box area times 0.53 approximates the object's area
-
-
-def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """``(n, m)`` IoU of x1, y1, x2, y2 boxes."""
-    top_left = np.maximum(boxes_a[:, None, :2], boxes_b[None, :, :2])
-    bottom_right = np.minimum(boxes_a[:, None, 2:], boxes_b[None, :, 2:])
-    inter = np.prod(np.clip(bottom_right - top_left, 0, None), axis=2)
-    area = lambda b: np.prod(b[:, 2:] - b[:, :2], axis=1)  # noqa: E731
-    return inter / (area(boxes_a)[:, None] + area(boxes_b)[None, :] - inter + 1e-12)
 
 
 def keypoint_similarity(truth: LabelledImage, keypoints_px: np.ndarray) -> np.ndarray:
@@ -60,60 +51,35 @@ def greedy_correct(similarity: np.ndarray, thresholds: np.ndarray) -> np.ndarray
     return correct
 
 
-def _predictions(table: pd.DataFrame):
-    boxes = table[["x1", "y1", "x2", "y2"]].to_numpy(float)
-    keypoints = np.stack([table[[f"{k}_u", f"{k}_v"]].to_numpy(float) for k in KEYPOINTS], axis=1)
-    return boxes, keypoints.reshape(len(table), len(KEYPOINTS), 2)
-
-
 def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, batch_size: int = 2) -> dict:
     """The metrics of the module docstring for ``model`` on ``items`` (a flat dict, JSON-ready)."""
     table = detect(model, [item.image for item in items], names=[str(i) for i in range(len(items))], conf=0.001, batch_size=batch_size)
-    by_image = {name: group for name, group in table.groupby("image", sort=False)}
-    pose_tp, box_tp, scores, keypoint_errors, pairs = [], [], [], [], []
-    found, totals = np.zeros(len(QUALITY_CLASSES)), np.zeros(len(QUALITY_CLASSES))
+    by_image = dict(tuple(table.groupby("image", sort=False)))
+    pose_tp, box_tp, scores, matched = [], [], [], []
     for i, truth in enumerate(items):
-        predicted = by_image.get(str(i), table.iloc[:0])
-        boxes, keypoints = _predictions(predicted)
-        pose_tp.append(greedy_correct(keypoint_similarity(truth, keypoints), OKS_THRESHOLDS))
-        iou = box_iou(truth.boxes_px, boxes)
-        box_tp.append(greedy_correct(iou, OKS_THRESHOLDS))
+        predicted = by_image.get(str(i), table.iloc[:0])  # sorted by score within the image
+        boxes = predicted[["x1", "y1", "x2", "y2"]].to_numpy(float)
+        pose_tp.append(greedy_correct(keypoint_similarity(truth, keypoint_array(predicted)), OKS_THRESHOLDS))
+        box_tp.append(greedy_correct(box_iou(truth.boxes_px, boxes), OKS_THRESHOLDS))
         scores.append(predicted["score"].to_numpy(float))
-        operating = predicted["score"].to_numpy() >= conf
-        matched = _match(iou[:, operating])
-        np.add.at(totals, truth.quality[truth.quality >= 0], 1)
-        for t, p in matched:
-            p_row = predicted.iloc[np.flatnonzero(operating)[p]]
-            if truth.quality[t] >= 0:
-                found[truth.quality[t]] += 1
-                pairs.append((truth.quality[t], int(np.argmax(p_row[list(QUALITY_COLUMNS)].to_numpy(float))) if model.has_quality else -1))
-            visible = truth.visibility[t] == 2
-            error = np.linalg.norm(keypoints[np.flatnonzero(operating)[p]] - truth.keypoints_px[t], axis=1)
-            keypoint_errors += [(truth.quality[t], k, e) for k, e in zip(np.flatnonzero(visible), error[visible])]
-    n_true = sum(len(item) for item in items)
-    summary = {"images": len(items), "fish": n_true, **{f"fish_{q}": int(totals[k]) for k, q in enumerate(QUALITY_CLASSES)}}
+        visible = np.where((truth.visibility == 2)[..., None], truth.keypoints_px, np.nan)
+        matched.append(match_labelled(predicted[predicted["score"] >= conf], truth.boxes_px, truth.quality, visible))
+    matched = pd.concat(matched, ignore_index=True)
+    n_true = len(matched)
+    summary = {"images": len(items), "fish": n_true}
+    summary.update({f"fish_{q}": int((matched["quality_true"] == q).sum()) for q in QUALITY_CLASSES})
     for name, tp in (("pose", pose_tp), ("box", box_tp)):
         ap = _average_precision(np.concatenate(tp), np.concatenate(scores), n_true)
         summary[f"{name}_map50"], summary[f"{name}_map50_95"] = float(ap[0]), float(ap.mean())
-    for k, q in enumerate(QUALITY_CLASSES):
-        summary[f"recall50_{q}"] = float(found[k] / totals[k]) if totals[k] else None
-    summary["recall50_high_medium"] = float(found[1:].sum() / totals[1:].sum()) if totals[1:].sum() else None
-    summary.update(_keypoint_summary(keypoint_errors))
+    for q in QUALITY_CLASSES:
+        rows = matched[matched["quality_true"] == q]
+        summary[f"recall50_{q}"] = float(rows["matched"].mean()) if len(rows) else None
+    high_medium = matched[matched["quality_true"].isin(("high", "medium"))]
+    summary["recall50_high_medium"] = float(high_medium["matched"].mean()) if len(high_medium) else None
+    summary.update(_keypoint_summary(matched))
     if model.has_quality:
-        summary.update(_confusion_summary(pairs))
+        summary.update(_confusion_summary(quality_confusion(matched)))
     return summary
-
-
-def _match(iou: np.ndarray, threshold: float = 0.5) -> list[tuple[int, int]]:
-    """Greedy one-to-one (truth, prediction) pairs by IoU >= ``threshold``, predictions best score first."""
-    pairs, claimed = [], np.zeros(iou.shape[0], dtype=bool)
-    for p in range(iou.shape[1]):
-        candidates = np.where(claimed, -1.0, iou[:, p]) if iou.shape[0] else np.zeros(0)
-        if len(candidates) and candidates.max() >= threshold:
-            t = int(candidates.argmax())
-            claimed[t] = True
-            pairs.append((t, p))
-    return pairs
 
 
 def _average_precision(tp: np.ndarray, scores: np.ndarray, n_true: int) -> np.ndarray:
@@ -124,35 +90,29 @@ def _average_precision(tp: np.ndarray, scores: np.ndarray, n_true: int) -> np.nd
     return result[5][0]
 
 
-def _keypoint_summary(errors: list) -> dict:
-    """Median keypoint error (px, full resolution) per labelled quality and per keypoint for ``high`` fish."""
-    table = pd.DataFrame(errors, columns=["quality", "keypoint", "error_px"])
+def _keypoint_summary(matched: pd.DataFrame) -> dict:
+    """Median keypoint error (px, full resolution, visible keypoints of matched fish) per labelled quality and keypoint."""
+    columns = [f"{name}_error_px" for name in KEYPOINTS]
     summary = {}
-    for k, q in enumerate(QUALITY_CLASSES):
-        values = table.loc[table["quality"] == k, "error_px"]
-        summary[f"keypoint_error_median_px_{q}"] = float(values.median()) if len(values) else None
-    high = table[table["quality"] == QUALITY_CLASSES.index("high")]
-    for k, name in enumerate(KEYPOINTS):
-        values = high.loc[high["keypoint"] == k, "error_px"]
+    for q in QUALITY_CLASSES:
+        values = matched.loc[matched["quality_true"] == q, columns].to_numpy().ravel()
+        values = values[np.isfinite(values)]
+        summary[f"keypoint_error_median_px_{q}"] = float(np.median(values)) if len(values) else None
+    high = matched[matched["quality_true"] == "high"]
+    for name, column in zip(KEYPOINTS, columns):
+        values = high[column].dropna()
         summary[f"keypoint_error_median_px_high_{name}"] = float(values.median()) if len(values) else None
     return summary
 
 
-def _confusion_summary(pairs: list) -> dict:
-    """Counts (rows labelled, columns predicted) and both normalisations of the quality confusion matrix."""
-    n = len(QUALITY_CLASSES)
-    counts = np.zeros((n, n), dtype=np.int64)
-    for truth, predicted in pairs:
-        counts[truth, predicted] += 1
-    per_predicted = counts / np.maximum(counts.sum(axis=0, keepdims=True), 1)
-    per_labelled = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1)
+def _confusion_summary(confusion: dict) -> dict:
     low, high = QUALITY_CLASSES.index("low"), QUALITY_CLASSES.index("high")
+    per_predicted, per_labelled = confusion["per_predicted"], confusion["per_labelled"]
     return {
-        "quality_confusion_counts": counts.tolist(),
+        "quality_confusion_counts": confusion["counts"].tolist(),
         "quality_confusion_per_predicted": per_predicted.round(3).tolist(),
         "quality_confusion_per_labelled": per_labelled.round(3).tolist(),
         "quality_low_predicted_low": float(per_labelled[low, low]),
         "quality_predicted_low_is_low": float(per_predicted[low, low]),
         "quality_predicted_high_is_low": float(per_predicted[low, high]),
     }
-

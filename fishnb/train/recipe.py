@@ -97,12 +97,12 @@ def run_recipe(args, log=print) -> dict:
     if "stage1" in stages:
         from fishnb.train.stage1 import train_stage1
 
-        extra = {"close_mosaic": args.close_mosaic, "patience": args.patience}
+        extra = {"close_mosaic": args.close_mosaic, "patience": args.patience, **dict(args.set)}
         stage1_weights, seconds = train_stage1(
             crops_yaml, run, args.scale, crop, args.epochs, args.batch, args.device, args.workers, args.seed, args.resume, **extra
         )
         summary["stage1"] = {"model": f"yolo11{args.scale}-pose.yaml", "imgsz": crop, "epochs": args.epochs, "batch": args.batch,
-                             "seconds": round(seconds, 1), "final_validation_on_crops": _stage1_metrics(run)}
+                             "settings": extra, "seconds": round(seconds, 1), "final_validation_on_crops": _stage1_metrics(run)}
         _save(summary, run)
     quality_weights = run / "stage2" / "quality_head.pt"
     if "stage2" in stages:

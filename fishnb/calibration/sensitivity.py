@@ -1,0 +1,176 @@
+"""What calibration errors do to fish lengths, across the tank.
+
+Two questions a scientist asks of a calibration:
+
+* *How precise is a length?*  The calibration's covariance ``Σ`` (of the
+  normal, glass distance and stereo pose, :mod:`fishnb.calibration.report`)
+  propagates to a length ``L`` measured at a given place as
+  ``σ_L² = g Σ gᵀ`` with ``g = ∂L/∂θ``: the two end points' pixels are held
+  and re-triangulated through the rig of parameters ``θ``, and JAX
+  differentiates through the triangulation.
+* *How wrong is a length if the calibration is off?*  The pixels of a fish
+  of known length are projected with the true rig and triangulated with a
+  wrong one (glass distance off by X mm, normal off by Y°, the wrong water
+  index); the difference is the bias, in mm and per cent, over a grid of
+  depths and lateral positions.
+
+The water index comes from Quan and Fry (1995, Applied Optics 34, 3477),
+an empirical fit in temperature (0-30 °C), salinity (0-35 ‰) and wavelength
+(400-700 nm): fresh water at 20 °C is 1.3330, sea water (35 ‰) 1.3394.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fishnb.calibration import refractive
+from fishnb.geometry.rotation import perturb_unit
+from fishnb.geometry.triangulate import triangulate
+from fishnb.rig import StereoRig
+
+_OPTIONS = refractive.Options()
+N_SHARED = len(refractive.SHARED_NAMES)
+
+
+def water_index(temperature_c: float = 20.0, salinity_psu: float = 0.0, wavelength_nm: float = 589.0) -> float:
+    """Refractive index of (sea) water, Quan and Fry (1995)."""
+    t, s, w = temperature_c, salinity_psu, wavelength_nm
+    return (
+        1.31405 + (1.779e-4 - 1.05e-6 * t + 1.6e-8 * t * t) * s - 2.02e-6 * t * t
+        + (15.868 + 0.01155 * s - 0.00423 * t) / w - 4382.0 / w**2 + 1.1455e6 / w**3
+    )
+
+
+def rig_model(rig: StereoRig) -> refractive.Model:
+    """The refractive model of a rig, with the normal's chart centred on its normal (so ``δ = 0`` is the rig)."""
+    port = rig.port
+    return refractive.Model(rig.left, rig.right, port.normal, port.thickness, port.n_air, port.n_glass, port.n_water, jnp.zeros((1, 3)))
+
+
+def rig_parameters(rig: StereoRig) -> np.ndarray:
+    """The shared parameters ``θ`` of a rig (``δ = 0``, distance, right camera pose)."""
+    return refractive.pack(_OPTIONS, rig.left, rig.right, float(rig.port.distance))
+
+
+def perturbed_rig(rig: StereoRig, distance_error_mm: float = 0.0, normal_error_deg: float = 0.0, normal_azimuth_deg: float = 0.0, n_water=None) -> StereoRig:
+    """The rig with its glass distance off by ``distance_error_mm``, its normal tilted by ``normal_error_deg``
+    (towards ``normal_azimuth_deg`` in the glass plane) and, optionally, another water index."""
+    azimuth = np.deg2rad(normal_azimuth_deg)
+    delta = np.deg2rad(normal_error_deg) * jnp.array([np.cos(azimuth), np.sin(azimuth)])
+    normal = perturb_unit(rig.port.normal, delta)
+    n_water = float(rig.port.n_water) if n_water is None else n_water
+    return rig.with_port(distance=float(rig.port.distance) + distance_error_mm, normal=normal, n_water=n_water)
+
+
+def fish_grid(rig: StereoRig, depths_mm, lateral, fish_length_mm: float, direction=(1.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Fish end points ``(d, l, 2, 3)`` centred at each depth behind the glass and lateral position.
+
+    ``lateral`` are fractions of the depth (±0.4 spans most of the shared
+    field of view); the fish lies along ``direction`` (made orthogonal to
+    the glass normal), centred between the cameras.  Also returns whether both
+    ends are seen by both cameras.
+    """
+    port = rig.port
+    normal = np.asarray(port.normal)
+    direction = np.asarray(direction, float) - (np.asarray(direction, float) @ normal) * normal
+    direction /= np.linalg.norm(direction)
+    depths = np.asarray(depths_mm, float)[:, None, None]
+    lateral = np.asarray(lateral, float)[None, :, None]
+    glass = float(port.distance + port.thickness)
+    centre = np.array([rig.baseline_mm / 2, 0.0, 0.0]) + (glass + depths) * normal + lateral * (glass + depths) * direction
+    ends = centre[..., None, :] + np.array([-0.5, 0.5])[:, None] * fish_length_mm * direction
+    uv_l, uv_r, ok_l, ok_r = (np.asarray(a) for a in rig.project(ends))
+    seen = ok_l & ok_r
+    for uv, camera in ((uv_l, rig.left), (uv_r, rig.right)):
+        width, height = camera.size
+        seen &= (uv[..., 0] >= 0) & (uv[..., 0] <= width - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= height - 1)
+    return ends, seen.all(axis=-1)
+
+
+@eqx.filter_jit
+def _lengths(rig_used: StereoRig, uv_left, uv_right):
+    points = triangulate(rig_used.left, rig_used.port_left, rig_used.right, rig_used.port_right, uv_left, uv_right).p_world
+    return jnp.linalg.norm(points[..., 0, :] - points[..., 1, :], axis=-1)
+
+
+def length_bias(rig_true: StereoRig, rig_used: StereoRig, ends_world: np.ndarray) -> np.ndarray:
+    """Length measured with ``rig_used`` minus the true length, for end points ``(..., 2, 3)`` (mm)."""
+    uv_left, uv_right, _, _ = rig_true.project(ends_world)
+    true = np.linalg.norm(ends_world[..., 0, :] - ends_world[..., 1, :], axis=-1)
+    return np.asarray(_lengths(rig_used, uv_left, uv_right)) - true
+
+
+def bias_map(rig: StereoRig, depths_mm, lateral, fish_length_mm=60.0, direction=(1.0, 0.0, 0.0), **errors) -> dict:
+    """Length bias (mm and %) over depth × lateral position for the errors of :func:`perturbed_rig`.
+
+    Places where the fish is not seen in both images are NaN.
+    """
+    ends, seen = fish_grid(rig, depths_mm, lateral, fish_length_mm, direction)
+    bias = np.where(seen, length_bias(rig, perturbed_rig(rig, **errors), ends), np.nan)
+    return {"depth_mm": np.asarray(depths_mm), "lateral": np.asarray(lateral), "bias_mm": bias, "bias_pct": 100 * bias / fish_length_mm, "errors": errors}
+
+
+def bias_vs_depth(rig: StereoRig, depths_mm, scenarios: dict, fish_length_mm=60.0, direction=(1.0, 0.0, 0.0)) -> dict:
+    """Length bias (%) against depth at the centre of the view, for named sets of :func:`perturbed_rig` errors."""
+    return {name: bias_map(rig, depths_mm, [0.0], fish_length_mm, direction, **errors)["bias_pct"][:, 0] for name, errors in scenarios.items()}
+
+
+@eqx.filter_jit
+def _length_gradient(model: refractive.Model, theta, uv_left, uv_right):
+    """``∂L/∂θ`` of the length between two triangulated pixel pairs ``(..., 2, 2)``."""
+
+    def length(theta, uv_l, uv_r):
+        left, right, port = refractive.unpack(_OPTIONS, model, theta)
+        points = triangulate(left, port, right, port, uv_l, uv_r).p_world
+        return jnp.linalg.norm(points[0] - points[1])
+
+    flat_l, flat_r = uv_left.reshape(-1, 2, 2), uv_right.reshape(-1, 2, 2)
+    grads = jax.vmap(jax.grad(length), in_axes=(None, 0, 0))(theta, flat_l, flat_r)
+    return grads.reshape(*uv_left.shape[:-2], theta.shape[0])
+
+
+def length_standard_error(rig: StereoRig, covariance: np.ndarray, ends_world: np.ndarray) -> np.ndarray:
+    """Standard error (mm) of lengths between end points ``(..., 2, 3)`` from the calibration covariance.
+
+    ``covariance`` is that of the report (names ``refractive.SHARED_NAMES``
+    first; intrinsics, if freed, are left out), with the normal's chart
+    centred on ``rig``'s normal.
+    """
+    sigma = np.asarray(covariance)[:N_SHARED, :N_SHARED]
+    uv_left, uv_right, _, _ = rig.project(ends_world)
+    grads = np.asarray(_length_gradient(rig_model(rig), jnp.asarray(rig_parameters(rig)), uv_left, uv_right))
+    return np.sqrt(np.einsum("...i,ij,...j->...", grads, sigma, grads))
+
+
+def standard_error_map(rig: StereoRig, covariance, depths_mm, lateral, fish_length_mm=60.0, direction=(1.0, 0.0, 0.0)) -> dict:
+    """:func:`length_standard_error` over depth × lateral position (NaN where the fish is not seen)."""
+    ends, seen = fish_grid(rig, depths_mm, lateral, fish_length_mm, direction)
+    se = np.where(seen, length_standard_error(rig, covariance, ends), np.nan)
+    return {"depth_mm": np.asarray(depths_mm), "lateral": np.asarray(lateral), "std_mm": se, "std_pct": 100 * se / fish_length_mm}
+
+
+def sample_rigs(rig: StereoRig, covariance, n: int, rng: np.random.Generator) -> list[StereoRig]:
+    """Rigs drawn from the calibration's Gaussian uncertainty (for Monte-Carlo checks of the propagation)."""
+    sigma = np.asarray(covariance)[:N_SHARED, :N_SHARED]
+    model = rig_model(rig)
+    draws = rng.multivariate_normal(rig_parameters(rig), sigma, size=n)
+    out = []
+    for theta in draws:
+        left, right, port = refractive.unpack(_OPTIONS, model, jnp.asarray(theta))
+        out.append(StereoRig(left, right, port, port, rig.extra))
+    return out
+
+
+__all__ = [
+    "bias_map",
+    "bias_vs_depth",
+    "fish_grid",
+    "length_bias",
+    "length_standard_error",
+    "perturbed_rig",
+    "rig_model",
+    "sample_rigs",
+    "standard_error_map",
+    "water_index",
+]

@@ -1,0 +1,185 @@
+"""Evaluation against ground truth, as in the paper's Section 5.
+
+* Detections map to ground-truth fish greedily by box-centre distance, at
+  most 30 px, independently in each image.
+* A matched pair is **bad** when it does not map to one ground-truth fish:
+  either detection maps to none, or they map to different fish.
+* Length RMSE over the measured fish whose pair maps to one fish.
+* Predictions that map to no ground truth are counted.
+* The quality confusion matrix of detections that map to a labelled fish,
+  normalised per predicted class like the paper's Table 1.
+"""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fishnb.errors import FishnbInputError
+from fishnb.keypoints import QUALITY_CLASSES
+from fishnb.rig import load_rig
+from fishnb.stereo.config import PipelineConfig
+from fishnb.stereo.matching import greedy_assignment, match
+from fishnb.stereo.pipeline import measure_pair
+from fishnb.stereo.refine import to_gray
+from fishnb.stereo.run import find_pairs, read_pair_images
+from fishnb.timing import StageTimer
+
+MAX_CENTRE_PX = 30.0
+
+
+def truth_boxes(truth: pd.DataFrame, side: str) -> pd.DataFrame:
+    """One row per fish labelled in ``side`` of one pair: ``fish``, box, quality, true length."""
+    labelled = truth[truth[f"quality_{side}"].fillna("").astype(str) != ""]
+    first = labelled.groupby("fish", sort=False).first().reset_index()
+    return first[["fish", f"x1_{side}", f"y1_{side}", f"x2_{side}", f"y2_{side}", f"quality_{side}", "length_mm"]]
+
+
+def map_to_truth(boxes_px: np.ndarray, truth_boxes_px: np.ndarray, max_px: float = MAX_CENTRE_PX) -> np.ndarray:
+    """Index of the ground-truth box each predicted box maps to (``-1`` for none), greedy by centre distance."""
+    mapped = np.full(len(boxes_px), -1)
+    if len(boxes_px) == 0 or len(truth_boxes_px) == 0:
+        return mapped
+    centre = lambda b: 0.5 * (b[:, :2] + b[:, 2:])
+    distance = np.linalg.norm(centre(boxes_px)[:, None] - centre(truth_boxes_px)[None], axis=-1)
+    rows, cols = greedy_assignment(np.where(distance <= max_px, distance, np.inf))
+    mapped[rows] = cols
+    return mapped
+
+
+def _box_array(table: pd.DataFrame, side: str) -> np.ndarray:
+    return table[[f"x1_{side}", f"y1_{side}", f"x2_{side}", f"y2_{side}"]].to_numpy(float)
+
+
+def annotate_pair(measurements: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """Measurement rows of one pair with ``truth_left``/``truth_right`` (fish ids or ""), ``good_match`` and ``true_length_mm``."""
+    rows = measurements.copy()
+    ids = {}
+    for side in ("left", "right"):
+        gt = truth_boxes(truth, side)
+        mapped = map_to_truth(_box_array(rows, side), _box_array(gt, side))
+        ids[side] = np.where(mapped >= 0, gt["fish"].to_numpy(object)[np.maximum(mapped, 0)], "")
+    rows["truth_left"], rows["truth_right"] = ids["left"], ids["right"]
+    rows["good_match"] = (rows["truth_left"] != "") & (rows["truth_left"] == rows["truth_right"])
+    lengths = truth.groupby("fish")["length_mm"].first()
+    rows["true_length_mm"] = np.where(rows["good_match"], rows["truth_left"].map(lengths), np.nan)
+    return rows
+
+
+def annotate(measurements: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """:func:`annotate_pair` over all pairs of a measurement table."""
+    by_pair = dict(tuple(truth.groupby("pair", sort=False)))
+    parts = [annotate_pair(rows, by_pair.get(pair, truth.iloc[:0])) for pair, rows in measurements.groupby("pair", sort=False)]
+    return pd.concat(parts, ignore_index=True) if parts else measurements.assign(truth_left="", truth_right="", good_match=False, true_length_mm=np.nan)
+
+
+def summary(annotated: pd.DataFrame) -> dict:
+    """Bad-match percentage, length RMSE and counts over the measured rows of an annotated table."""
+    measured = annotated[annotated["status"] == "measured"]
+    good = measured[measured["good_match"]]
+    error = good["length_mm"] - good["true_length_mm"]
+    unmapped = int((measured["truth_left"] == "").sum() + (measured["truth_right"] == "").sum())
+    return {
+        "n_matched": int(len(annotated)),
+        "n_measured": int(len(measured)),
+        "bad_match_pct": float(100.0 * (~measured["good_match"]).mean()) if len(measured) else np.nan,
+        "rmse_mm": float(np.sqrt(np.mean(error**2))) if len(error) else np.nan,
+        "mean_error_mm": float(error.mean()) if len(error) else np.nan,
+        "median_abs_error_mm": float(error.abs().median()) if len(error) else np.nan,
+        "n_unmapped_predictions": unmapped,
+    }
+
+
+def quality_confusion(detections: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """Normalised confusion (rows: ground truth, columns: predicted; each column sums to 1).
+
+    ``detections`` is a detection table (``image`` column = ``<pair>/<side>``
+    or with ``pair`` and ``side`` columns) with ``x1..y2`` and ``quality``.
+    """
+    counts = pd.DataFrame(0, index=list(QUALITY_CLASSES), columns=list(QUALITY_CLASSES), dtype=float)
+    by_pair = dict(tuple(truth.groupby("pair", sort=False)))
+    for (pair, side), rows in detections.groupby(["pair", "side"], sort=False):
+        gt = truth_boxes(by_pair.get(pair, truth.iloc[:0]), side)
+        mapped = map_to_truth(rows[["x1", "y1", "x2", "y2"]].to_numpy(float), _box_array(gt, side))
+        for predicted, index in zip(rows["quality"], mapped):
+            if index >= 0 and predicted in QUALITY_CLASSES:
+                counts.loc[gt[f"quality_{side}"].iloc[index], predicted] += 1
+    counts.index.name, counts.columns.name = "ground truth", "predicted"
+    return counts / counts.sum(axis=0).replace(0, np.nan)
+
+
+ABLATION_COLUMNS = ("scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured", "n_matched", "n_unmapped_predictions", "mean_error_mm", "median_abs_error_mm", "n_pairs")
+
+
+def _configs(base):
+    """The 8 on/off combinations of Qu, Te, Di in the paper's table order."""
+    order = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 1)]
+    return [replace(base, quality_filter=bool(q), template_refinement=bool(t), direction_filter=bool(d)) for q, t, d in order]
+
+
+def detections_to_table(pair: str, side: str, detections) -> pd.DataFrame:
+    """The boxes and predicted quality of one image's detections, for :func:`quality_confusion`."""
+    quality = (
+        np.asarray(QUALITY_CLASSES, dtype=object)[detections.quality_prob.argmax(axis=1)]
+        if detections.quality_prob.shape[1] and len(detections)
+        else np.full(len(detections), "unknown", dtype=object)
+    )
+    table = pd.DataFrame(detections.boxes_px, columns=["x1", "y1", "x2", "y2"])
+    return table.assign(pair=pair, side=side, quality=quality)
+
+
+def ablate_dataset(folder, detector, base_config=None, timer=None, progress: bool = True):
+    """All 8 Qu/Te/Di combinations on one dataset folder (synthetic layout).
+
+    Detection and matching run once per pair; each combination then refines,
+    triangulates and filters.  Returns ``(summary rows, all measurement rows
+    with a ``components`` column, detection boxes for the quality confusion)``.
+    """
+    folder = Path(folder)
+    timer = timer or StageTimer()
+    base_config = base_config or PipelineConfig()
+    rig = load_rig(folder / "rig.json")
+    truth = read_truth(folder / "truth.csv")
+    scene = json.loads((folder / "meta.json").read_text()).get("scene", folder.name) if (folder / "meta.json").is_file() else folder.name
+    pairs = find_pairs(folder)
+    configs = _configs(base_config)
+    measured = {config.components: [] for config in configs}
+    boxes = []
+    if progress:
+        from tqdm.auto import tqdm
+
+        pairs = tqdm(pairs, desc=f"ablate {scene}", unit="pair")
+    for pair in pairs:
+        with timer.stage("read"):
+            image_left, image_right = read_pair_images(pair, rig)
+            gray = to_gray(image_left), to_gray(image_right)
+        with timer.stage("detect"):
+            left, right = detector(pair.name, image_left, image_right, timer)
+        boxes += [detections_to_table(pair.name, "left", left), detections_to_table(pair.name, "right", right)]
+        with timer.stage("match"):
+            matches = match(rig, left, right, base_config)
+        for config in configs:
+            rows = measure_pair(rig, left, right, *gray, config=config, timer=timer, pair=pair.name, matches=matches)
+            measured[config.components].append(rows)
+    summaries, tables = [], []
+    for config in configs:
+        table = pd.concat(measured[config.components], ignore_index=True) if measured[config.components] else pd.DataFrame()
+        annotated = annotate(table, truth) if len(table) else table
+        numbers = summary(annotated) if len(annotated) else {}
+        summaries.append({"scene": scene, "Qu": config.quality_filter, "Te": config.template_refinement, "Di": config.direction_filter, **numbers, "n_pairs": len(measured[config.components])})
+        tables.append(annotated.assign(scene=scene))
+    return pd.DataFrame(summaries), pd.concat(tables, ignore_index=True), pd.concat(boxes, ignore_index=True)
+
+
+def read_truth(path) -> pd.DataFrame:
+    """A ``truth.csv`` with empty quality cells kept as empty strings."""
+    path = Path(path)
+    if not path.is_file():
+        raise FishnbInputError(f"{path}: no ground truth (truth.csv); evaluation needs a dataset in the synthetic layout")
+    truth = pd.read_csv(path, keep_default_na=False, na_values={"x": [""], "y": [""], "z": [""]})
+    for column in ("quality_left", "quality_right"):
+        if column in truth:
+            truth[column] = truth[column].astype(str)
+    return truth

@@ -1,0 +1,209 @@
+"""Writing a growth analysis: ``growth_fit.json``, ``sessions.csv``, ``tracks.csv``, figures, ``report.md``.
+
+``growth_fit.json`` (``fishnb_growth: 1``) holds, for the whole table (groups
+pooled when there are several): ``model`` (the one to believe:
+``von_bertalanffy`` when identifiable, else ``linear``), ``L_inf_mm``,
+``k_per_day``, ``t0_day`` (days since ``first_session``) with ``_sd`` each
+(Gauss-Newton, scaled by ``sigma_scale``), ``covariance``, ``correlation``,
+``corr_L_inf_k``, ``bootstrap`` (refit sds and 95 % intervals),
+``linear_slope_mm_per_day`` (+ ``_sd``) and the ``linear`` fit, ``n_sessions``,
+``anomalies`` and ``warnings`` in words; per group the same under ``groups``
+and the differences under ``comparison``.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fishnb.growth.fit import PARAMETERS
+
+FORMAT_VERSION = 1
+
+
+def _clean(value):
+    """JSON-safe: numpy scalars to Python, NaN/inf to None."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def group_fields(growth) -> dict:
+    """The fit of one :class:`fishnb.growth.analysis.GroupGrowth` as flat JSON fields."""
+    sessions = growth.sessions
+    used = sessions[sessions["in_fit"]]
+    out = {
+        "model": growth.model, "n_sessions": len(used), "n_sessions_total": len(sessions),
+        "span_days": float(np.ptp(used["day"])) if len(used) else 0.0,
+        "n_tracks": int(sessions["n_tracks"].sum()), "n_measurements": int(sessions["n_measurements"].sum()),
+    }
+    vb = growth.von_bertalanffy
+    for name in PARAMETERS:
+        out[name] = getattr(vb, name) if vb else None
+        out[f"{name}_sd"] = vb.sd[name] if vb else None
+    if vb:
+        out.update({
+            "identifiable": vb.identifiable, "converged": vb.converged, "corr_L_inf_k": vb.correlation[0, 1],
+            "covariance": {"parameters": list(PARAMETERS), "matrix": vb.covariance},
+            "correlation": {"parameters": list(PARAMETERS), "matrix": vb.correlation},
+            "chi2": vb.chi2, "dof": vb.dof, "sigma_scale": vb.sigma_scale,
+            "bootstrap": vb.bootstrap.summary() if vb.bootstrap else None,
+        })
+    line = growth.linear
+    out["linear_slope_mm_per_day"] = line.slope_mm_per_day if line else None
+    out["linear_slope_mm_per_day_sd"] = line.slope_sd if line else None
+    out["linear"] = None if line is None else {
+        "intercept_mm": line.intercept_mm, "intercept_mm_sd": math.sqrt(line.covariance[0, 0]),
+        "slope_mm_per_day": line.slope_mm_per_day, "slope_mm_per_day_sd": line.slope_sd,
+        "chi2": line.chi2, "dof": line.dof, "sigma_scale": line.sigma_scale,
+    }
+    out["anomalies"] = [a.as_dict() for a in growth.anomalies]
+    out["warnings"] = list(growth.warnings)
+    return out
+
+
+def growth_fit_dict(analysis) -> dict:
+    """Everything ``growth_fit.json`` holds (see the module docstring)."""
+    options = analysis.options
+    out = {
+        "fishnb_growth": FORMAT_VERSION, "scope": analysis.overall.group, "first_session": analysis.first_session,
+        "time": "days since the first session", **group_fields(analysis.overall),
+        "rows": analysis.n_rows, "measured_rows": analysis.n_measured, "filtered_out": analysis.filtered_out,
+        "filters": options.filters.as_dict(), "tracking": options.tracks.as_dict(), "sessions_options": options.sessions.as_dict(),
+        "fit_bootstrap": options.fit_bootstrap, "absolute_sigma": options.absolute_sigma,
+    }
+    if len(analysis.groups) > 1:
+        out["anomalies"] = [a.as_dict() for a in analysis.anomalies]
+        out["groups"] = {name: group_fields(g) for name, g in analysis.groups.items()}
+        out["comparison"] = analysis.comparison.to_dict("records")
+    return _clean(out)
+
+
+def sessions_table(analysis) -> pd.DataFrame:
+    """Per-session summary of every group, with the held-out expectation and the anomaly kinds flagged."""
+    frames = []
+    for growth in analysis.groups.values():
+        table = growth.sessions.copy()
+        kinds = {}
+        for a in growth.anomalies:
+            kinds.setdefault(a.session, []).append(a.kind)
+        table["anomalies"] = table["session"].map(lambda s: ";".join(kinds.get(s, [])))
+        frames.append(table)
+    return pd.concat(frames, ignore_index=True)
+
+
+def _fmt(value, sd, digits) -> str:
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    return f"{value:.{digits}f} +- {sd:.{digits}f}" if sd is not None and np.isfinite(sd) else f"{value:.{digits}f}"
+
+
+def fit_lines(growth, indent: str = "") -> list[str]:
+    """The fits of one group in a few readable lines."""
+    lines = []
+    vb, line = growth.von_bertalanffy, growth.linear
+    if vb is not None:
+        sd = vb.sd
+        lines.append(
+            f"{indent}von Bertalanffy: L_inf = {_fmt(vb.L_inf_mm, sd['L_inf_mm'], 1)} mm, k = {_fmt(vb.k_per_day, sd['k_per_day'], 4)} /day, "
+            f"t0 = {_fmt(vb.t0_day, sd['t0_day'], 1)} day (corr L_inf,k {vb.correlation[0, 1]:+.2f})"
+            + ("" if vb.identifiable else "  [not identifiable]")
+        )
+    if line is not None:
+        lines.append(f"{indent}linear: {_fmt(line.slope_mm_per_day, line.slope_sd, 3)} mm/day ({line.slope_mm_per_day * 30:.1f} mm per 30 days)")
+    lines.append(f"{indent}model: {growth.model}")
+    lines += [f"{indent}warning: {w}" for w in growth.warnings]
+    lines += [f"{indent}ANOMALY {a.session} {a.kind}: {a.reason}" for a in growth.anomalies]
+    return lines
+
+
+def summary_lines(analysis) -> list[str]:
+    """A readable printed summary of an analysis."""
+    removed = ", ".join(f"{k} {v}" for k, v in analysis.filtered_out.items() if v) or "none"
+    tracks = analysis.tracks
+    lines = [
+        f"{analysis.n_rows} rows, {analysis.n_measured} measured; filters removed {removed}; {len(analysis.measurements)} used",
+        f"tracks: {len(tracks)} ({int((tracks['n_measurements'] > 1).sum())} linked over several frames, "
+        f"{int((tracks['n_measurements'] == 1).sum())} single measurements)",
+    ]
+    for name, growth in analysis.groups.items():
+        if len(analysis.groups) > 1:
+            lines.append(f"group {name}:")
+        indent = "  " if len(analysis.groups) > 1 else ""
+        for row in growth.sessions.itertuples():
+            lines.append(f"{indent}{row.session} (day {row.day:.0f}): {row.n_tracks} tracks, median {row.median_mm:.1f} mm "
+                         f"[{row.median_ci_low_mm:.1f}, {row.median_ci_high_mm:.1f}], IQR {row.iqr_mm:.1f} mm" + ("" if row.in_fit else "  (not fitted)"))
+        lines += fit_lines(growth, indent)
+    if len(analysis.groups) > 1:
+        lines.append(f"{analysis.overall.group}:")
+        lines += fit_lines(analysis.overall, "  ")
+        for row in analysis.comparison.itertuples():
+            lines.append(f"{row.group_b} - {row.group_a}, {row.quantity}: {row.difference:+.4g} [{row.ci95_low:+.4g}, {row.ci95_high:+.4g}] "
+                         f"(p = {row.p_value:.3g}){'  ' + row.note if row.note else ''}")
+    return lines
+
+
+def _markdown_table(table: pd.DataFrame, digits: int = 2) -> str:
+    def cell(value):
+        return f"{value:.{digits}f}" if isinstance(value, (float, np.floating)) else str(value)
+
+    header = "| " + " | ".join(table.columns) + " |\n|" + " --- |" * len(table.columns) + "\n"
+    return header + "".join("| " + " | ".join(cell(v) for v in row) + " |\n" for row in table.itertuples(index=False))
+
+
+SESSION_REPORT_COLUMNS = ["group", "session", "day", "n_tracks", "median_mm", "median_ci_low_mm", "median_ci_high_mm",
+                          "trimmed_mean_mm", "iqr_mm", "expected_mm", "anomalies"]
+
+
+def report_markdown(analysis, figures: dict) -> str:
+    """A short Markdown report: data, fits, anomalies, sessions, figures (``figures`` maps a title to a file name)."""
+    parts = ["# Growth statistics\n", "Produced by `fishnb growth`. Lengths are medians over tracks (one per fish seen in a clip); "
+             "intervals are 95 % bootstrap intervals; +- values are one standard deviation.\n", "## Summary\n", "```"]
+    parts += summary_lines(analysis) + ["```\n"]
+    if analysis.anomalies:
+        parts.append("## Anomalies\n")
+        parts += [f"- **{a.group} {a.session}, {a.kind}**: {a.reason}" for a in analysis.anomalies] + [""]
+    parts += ["## Sessions\n", _markdown_table(sessions_table(analysis)[SESSION_REPORT_COLUMNS]), ""]
+    if analysis.comparison is not None and len(analysis.comparison):
+        columns = ["quantity", "group_a", "group_b", "difference", "ci95_low", "ci95_high", "p_value", "note"]
+        parts += ["## Group comparison\n", _markdown_table(analysis.comparison[columns], 4), ""]
+    for title, name in figures.items():
+        parts += [f"## {title}\n", f"![{title}]({name})\n"]
+    return "\n".join(parts)
+
+
+def write_growth_outputs(analysis, out: str | Path) -> dict:
+    """Write the JSON, CSVs, PNG figures and Markdown report into ``out``; returns ``{name: path}``."""
+    import matplotlib.pyplot as plt
+
+    from fishnb import plotting
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"growth_fit.json": out / "growth_fit.json", "sessions.csv": out / "sessions.csv", "tracks.csv": out / "tracks.csv"}
+    paths["growth_fit.json"].write_text(json.dumps(growth_fit_dict(analysis), indent=1) + "\n")
+    sessions_table(analysis).to_csv(paths["sessions.csv"], index=False)
+    analysis.tracks.to_csv(paths["tracks.csv"], index=False)
+    figures = {
+        "Growth curve": ("growth_curve.png", plotting.plot_growth(analysis)),
+        "Length distributions per session": ("distributions.png", plotting.plot_session_distributions(analysis)),
+    }
+    if analysis.overall.von_bertalanffy is not None and analysis.overall.von_bertalanffy.bootstrap is not None:
+        figures["L_inf and k: how well they are separated"] = ("parameters.png", plotting.plot_growth_parameters(analysis.overall.von_bertalanffy))
+    for title, (name, figure) in figures.items():
+        figure.savefig(out / name, dpi=110)
+        plt.close(figure)
+        paths[name] = out / name
+    paths["report.md"] = out / "report.md"
+    paths["report.md"].write_text(report_markdown(analysis, {title: name for title, (name, _) in figures.items()}))
+    return paths

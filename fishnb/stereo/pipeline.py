@@ -1,0 +1,111 @@
+"""One stereo pair from detections to lengths: match, refine [Te], triangulate, filter [Qu, Di].
+
+:func:`measure_pair` returns one row per matched fish - kept or dropped,
+with the reason - carrying everything needed to audit it later: both
+detections (boxes, scores, quality), the keypoints used in both images, the
+3D keypoints, the reprojection error, the match cost, and the length.
+"""
+
+import numpy as np
+import pandas as pd
+
+from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
+from fishnb.stereo.config import PipelineConfig
+from fishnb.stereo.filters import axis_angle_deg, box_aspect, drop_reasons
+from fishnb.stereo.matching import Matches, match, pad_rows, padded_size
+from fishnb.stereo.refine import band_mask, refine_keypoints
+from fishnb.timing import StageTimer
+
+MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
+
+
+def keypoint_curves(rig, uv_left: np.ndarray, config: PipelineConfig):
+    """Epipolar curves in the right image of left keypoints ``(m, k, 2)``: ``(m, k, n, 2)`` points and validity."""
+    flat = uv_left.reshape(-1, 2)
+    padded = pad_rows(np.nan_to_num(flat), padded_size(len(flat), 512))
+    curve = rig.epipolar_curve(padded, depth_range_mm=config.depth_range_mm)
+    shape = (*uv_left.shape[:2], -1)
+    points = np.asarray(curve.points_px)[: len(flat)].reshape(*shape, 2)
+    valid = np.asarray(curve.valid)[: len(flat)].reshape(shape) & np.isfinite(flat).all(axis=1).reshape(*uv_left.shape[:2], 1)
+    return points, valid
+
+
+def triangulate_keypoints(rig, uv_left: np.ndarray, uv_right: np.ndarray, refine_points: bool = False):
+    """3D keypoints ``(m, k, 3)``, reprojection RMS ``(m,)`` and validity ``(m, k)`` of keypoint pairs."""
+    m, k = uv_left.shape[:2]
+    size = padded_size(m * k, 512)
+    left = pad_rows(uv_left.reshape(-1, 2), size)
+    right = pad_rows(uv_right.reshape(-1, 2), size)
+    result = rig.triangulate(left, right, refine_points)
+    points = np.asarray(result.p_world)[: m * k].reshape(m, k, 3)
+    errors = np.asarray(result.reprojection_px)[: m * k].reshape(m, k, 2)
+    valid = np.asarray(result.valid)[: m * k].reshape(m, k)
+    with np.errstate(invalid="ignore"):
+        rms = np.sqrt(np.nanmean(np.where(valid[..., None], errors, np.nan) ** 2, axis=(1, 2))) if m else np.zeros(0)
+    return points, rms, valid
+
+
+def _quality_names(detections) -> np.ndarray:
+    if detections.quality_prob.shape[1] == 0:
+        return np.full(len(detections), "unknown", dtype=object)
+    return np.asarray(QUALITY_CLASSES, dtype=object)[detections.quality_prob.argmax(axis=1)]
+
+
+def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: PipelineConfig = PipelineConfig(), timer: StageTimer | None = None, pair: str = "", matches: Matches | None = None, mask_fn=band_mask) -> pd.DataFrame:
+    """Measure the fish of one stereo pair.
+
+    ``left``/``right`` are :class:`fishnb.detect.Detections`; the grey images
+    (float32, see :func:`fishnb.stereo.refine.to_gray`) are needed only for
+    [Te].  ``matches`` may be given to reuse a matching (ablations).
+    """
+    timer = timer or StageTimer()
+    with timer.stage("match"):
+        matches = matches if matches is not None else match(rig, left, right, config)
+    i, j = matches.left, matches.right
+    uv_left = left.keypoints_px[i]
+    uv_right = right.keypoints_px[j].copy()
+    quality_left, quality_right = _quality_names(left)[i], _quality_names(right)[j]
+    aspect_left, aspect_right = box_aspect(left.boxes_px[i]), box_aspect(right.boxes_px[j])
+    refined = np.zeros(uv_right.shape[:2], bool)
+    # Fish that [Qu] or the box test of [Di] drop whatever their keypoints are not refined.
+    survivors = np.array(drop_reasons(quality_left, quality_right, aspect_left, aspect_right, np.full(len(i), 90.0), np.ones(len(i), bool), config)) == ""
+    if config.template_refinement and survivors.any():
+        with timer.stage("refine"):
+            curves_px, curves_valid = keypoint_curves(rig, uv_left[survivors], config)
+            refinement = refine_keypoints(gray_left, gray_right, uv_left[survivors], uv_right[survivors], curves_px, curves_valid, config, mask_fn)
+            uv_right[survivors], refined[survivors] = refinement.uv_right, refinement.refined
+    with timer.stage("triangulate"):
+        points, rms, valid = triangulate_keypoints(rig, uv_left, uv_right, config.refine_points)
+    with timer.stage("filter"):
+        measurable = valid[:, MOUTH] & valid[:, CAUDAL]
+        length = np.linalg.norm(points[:, MOUTH] - points[:, CAUDAL], axis=-1)
+        angle = axis_angle_deg(points[:, MOUTH], points[:, CAUDAL], np.asarray(rig.left.optical_axis_world))
+        reasons = drop_reasons(quality_left, quality_right, aspect_left, aspect_right, angle, measurable, config)
+        kept = np.array([reason == "" for reason in reasons], bool)
+    columns = {
+        "pair": pair,
+        "fish": [f"{pair}:{n}" for n in range(len(i))],
+        "length_mm": np.where(kept, length, np.nan),
+        "status": np.where(kept, "measured", "dropped"),
+        "reason": reasons,
+        "components": config.components,
+        "left_detection": i,
+        "right_detection": j,
+        "match_cost": matches.cost,
+        "epipolar_px": matches.epipolar_px,
+    }
+    for side, det, index, quality, aspect in (("left", left, i, quality_left, aspect_left), ("right", right, j, quality_right, aspect_right)):
+        columns[f"score_{side}"] = det.scores[index]
+        columns[f"quality_{side}"] = quality
+        for q, name in enumerate(QUALITY_CLASSES):
+            columns[f"p_{name}_{side}"] = det.quality_prob[index, q] if det.quality_prob.shape[1] else np.nan
+        for c, corner in enumerate(("x1", "y1", "x2", "y2")):
+            columns[f"{corner}_{side}"] = det.boxes_px[index, c]
+        columns[f"box_aspect_{side}"] = aspect
+    columns.update(length_raw_mm=np.where(measurable, length, np.nan), direction_angle_deg=angle, reprojection_px=rms, n_refined=refined.sum(axis=1))
+    for k, name in enumerate(KEYPOINTS):
+        columns[f"{name}_u_left"], columns[f"{name}_v_left"] = uv_left[:, k, 0], uv_left[:, k, 1]
+        columns[f"{name}_u_right"], columns[f"{name}_v_right"] = uv_right[:, k, 0], uv_right[:, k, 1]
+        for a, axis in enumerate("xyz"):
+            columns[f"{name}_{axis}"] = points[:, k, a]
+    return pd.DataFrame(columns)

@@ -1,0 +1,193 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from fishnb.detect.decode import Detections
+from fishnb.detect.oracle import OracleDetector
+from fishnb.errors import FishnbInputError
+from fishnb.evaluate import annotate, read_truth, summary
+from fishnb.rig import load_rig
+from fishnb.stereo.config import PipelineConfig
+from fishnb.stereo.filters import drop_reasons
+from fishnb.stereo.matching import greedy_assignment, keypoint_cost, match, matching_costs, size_cost
+from fishnb.stereo.pipeline import keypoint_curves, measure_pair
+from fishnb.stereo.refine import band_mask, band_mask_naive, refine_keypoint, refine_keypoints, to_gray
+from fishnb.stereo.run import find_pairs, measure_pairs, read_pair_images
+from fishnb.synth.keypoints import random_fish_in_view
+from tests.geometry_cases import rig_from_seed
+from tests.stereo_cases import small_dataset
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return small_dataset(tmp_path_factory.mktemp("wbg"), "wBG", seed=3)
+
+
+def _detections(rig, points, side):
+    """Perfect detections of 3D keypoints: boxes around the keypoints (+10 %), all 'high'."""
+    uv_left, uv_right, _, _ = (np.asarray(a) for a in rig.project(points))
+    uv = uv_left if side == "left" else uv_right
+    low, high = uv.min(axis=1), uv.max(axis=1)
+    pad = 0.1 * (high - low) + 2
+    boxes = np.concatenate([low - pad, high + pad], axis=1)
+    n = len(points)
+    return Detections(boxes, np.ones(n), np.zeros(n, int), uv, np.ones((n, 5)), np.tile([0.0, 0.0, 1.0], (n, 1)))
+
+
+def test_cost_terms_follow_the_paper():
+    boxes_l = np.array([[0.0, 0.0, 100.0, 40.0]])
+    boxes_r = np.array([[10.0, 5.0, 90.0, 55.0]])  # w 80 vs 100, h 50 vs 40
+    expected_size = 0.5 * (20 / 90 + 10 / 45)
+    assert size_cost(boxes_l, boxes_r)[0, 0] == pytest.approx(expected_size)
+    kp_l = np.array([[[0.0, 0.0], [10, 0], [20, 0], [30, 0], [40, 0]]])
+    kp_r = kp_l + np.array([5.0, 7.0])  # same pattern, shifted: Lk = 0
+    assert keypoint_cost(boxes_l, kp_l, boxes_r, kp_r)[0, 0] == pytest.approx(0.0)
+    kp_r2 = kp_l.copy()
+    kp_r2[0, 0] += [9.0, 0.0]  # mouth moved: centred differences 9*0.8 once and 9*0.2 four times
+    assert keypoint_cost(boxes_l, kp_l, boxes_r, kp_r2)[0, 0] == pytest.approx((7.2 + 4 * 1.8) / (0.5 * (100 + 80 + 40 + 50)))
+
+
+def test_greedy_assignment_takes_the_cheapest_pairs_first():
+    cost = np.array([[0.1, 0.2, np.inf], [0.15, 0.9, 0.5], [np.inf, np.inf, np.inf]])
+    left, right = greedy_assignment(cost)
+    assert list(zip(left, right)) == [(0, 0), (1, 2)]
+    assert len(greedy_assignment(cost, max_cost=0.12)[0]) == 1
+
+
+def test_perfect_detections_match_correctly_and_the_cap_rejects_far_pairs():
+    rig = rig_from_seed(5)
+    points, _ = random_fish_in_view(rig, np.random.default_rng(1), 25)
+    left, right = _detections(rig, points, "left"), _detections(rig, points, "right")
+    order = np.random.default_rng(2).permutation(25)
+    right = Detections(*(np.asarray(a)[order] for a in (right.boxes_px, right.scores, right.classes, right.keypoints_px, right.keypoint_conf, right.quality_prob)))
+    matches = match(rig, left, right)
+    assert len(matches.left) == 25
+    assert np.array_equal(order[matches.right], matches.left)
+    # Box centres are not projections of one 3D point, so they sit a few px off the curves.
+    assert matches.epipolar_px.max() < 10.0
+    # A right detection moved 200 px off every epipolar curve cannot be matched.
+    shifted = Detections(right.boxes_px + [0, 200, 0, 200], right.scores, right.classes, right.keypoints_px + [0, 200], right.keypoint_conf, right.quality_prob)
+    costs = matching_costs(rig, left, shifted)
+    far = costs.epipolar_px >= 150
+    assert np.all(np.isinf(costs.total[far])) and far.any()
+
+
+def test_refinement_recovers_a_known_shift_to_subpixel():
+    rng = np.random.default_rng(0)
+    import cv2
+
+    base = cv2.GaussianBlur(rng.uniform(0, 255, (300, 400)).astype(np.float32), (0, 0), 2.0)
+    shift = np.array([-40.3, 2.6])
+    right = cv2.warpAffine(base, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (400, 300), flags=cv2.INTER_CUBIC)
+    uv_left = np.array([200.2, 150.7])
+    truth = uv_left + shift
+    curve = np.stack([np.linspace(truth[0] - 150, truth[0] + 150, 40), np.full(40, truth[1] + 1.0)], 1)
+    uv, ok, score = refine_keypoint(base, right, uv_left, truth + [6.0, -5.0], curve, np.ones(40, bool), PipelineConfig())
+    assert ok and score > 0.95
+    assert np.abs(uv - truth).max() < 0.15
+    # The band excludes the true position when the curve runs 8 px away.
+    far = curve + [0.0, 7.0]
+    uv_far, ok_far, _ = refine_keypoint(base, right, uv_left, truth + [6.0, -5.0], far, np.ones(40, bool), PipelineConfig())
+    assert ok_far and np.abs(uv_far - truth).max() > 1.0
+
+
+def test_fast_band_mask_gives_identical_refinement_to_the_naive_reference(dataset):
+    rig = load_rig(dataset / "rig.json")
+    truth = read_truth(dataset / "truth.csv")
+    pair = find_pairs(dataset)[0]
+    image_left, image_right = read_pair_images(pair, rig)
+    left, right = OracleDetector(truth, 2.0)(pair.name)
+    config = PipelineConfig(template_refinement=True)
+    matches = match(rig, left, right, config)
+    uv_left, uv_right = left.keypoints_px[matches.left], right.keypoints_px[matches.right]
+    curves, valid = keypoint_curves(rig, uv_left, config)
+    gray = to_gray(image_left), to_gray(image_right)
+    fast = refine_keypoints(*gray, uv_left, uv_right, curves, valid, config, band_mask)
+    naive = refine_keypoints(*gray, uv_left, uv_right, curves, valid, config, band_mask_naive)
+    assert fast.refined.sum() > 10
+    np.testing.assert_array_equal(fast.uv_right, naive.uv_right)
+    np.testing.assert_array_equal(fast.refined, naive.refined)
+
+
+def test_filters_give_reasons():
+    config = PipelineConfig(quality_filter=True, direction_filter=True)
+    reasons = drop_reasons(
+        np.array(["high", "medium", "high", "high"]), np.array(["high", "high", "high", "high"]),
+        np.array([2.0, 2.0, 1.2, 2.0]), np.array([2.0, 2.0, 2.0, 2.0]), np.array([80.0, 80.0, 80.0, 30.0]),
+        np.array([True, True, True, True]), config,
+    )
+    assert reasons[0] == ""
+    assert reasons[1].startswith("Qu: quality medium/high")
+    assert reasons[2] == "Di: box aspect 1.20 < 1.5"
+    assert reasons[3] == "Di: body 30 deg from the optical axis < 45"
+    off = drop_reasons(np.array(["low"]), np.array(["low"]), np.array([1.0]), np.array([1.0]), np.array([10.0]), np.array([True]), PipelineConfig(quality_filter=False, direction_filter=False))
+    assert off == [""]
+
+
+def test_oracle_pipeline_measures_lengths_close_to_the_truth(dataset):
+    rig = load_rig(dataset / "rig.json")
+    truth = read_truth(dataset / "truth.csv")
+    rows = measure_pairs(rig, find_pairs(dataset), OracleDetector(truth, 0.0), config=PipelineConfig(quality_filter=False, direction_filter=False), progress=False)
+    result = summary(annotate(rows, truth))
+    assert result["n_measured"] >= 8 and result["bad_match_pct"] <= 10.0
+    good = annotate(rows, truth).query("good_match")
+    # Noise-free keypoints triangulate exactly.
+    assert np.abs(good["length_mm"] - good["true_length_mm"]).max() < 1e-3
+    for column in ("pair", "session", "frame", "fish", "length_mm", "status", "reason", "quality_left", "box_aspect_left", "direction_angle_deg", "reprojection_px", "mouth_x", "caudal_fin_z"):
+        assert column in rows
+
+
+def test_measure_writes_as_it_goes_and_resumes(dataset, tmp_path):
+    rig = load_rig(dataset / "rig.json")
+    detector = OracleDetector(read_truth(dataset / "truth.csv"), 1.0)
+    pairs = find_pairs(dataset)
+    out = tmp_path / "m.csv"
+    first = measure_pairs(rig, pairs[:1], detector, out, progress=False)
+    assert set(first["pair"]) == {pairs[0].name}
+    calls = []
+    counting = lambda name, *a: calls.append(name) or detector(name, *a)
+    everything = measure_pairs(rig, pairs, counting, out, progress=False)
+    assert calls == [p.name for p in pairs[1:]]
+    assert sorted(set(everything["pair"])) == sorted(p.name for p in pairs)
+    assert not everything.duplicated("fish").any()
+
+
+def test_bad_pair_folders_are_reported(dataset, tmp_path):
+    with pytest.raises(FishnbInputError, match="images/left and images/right"):
+        find_pairs(tmp_path)
+    (tmp_path / "left").mkdir()
+    (tmp_path / "right").mkdir()
+    (tmp_path / "left" / "a.png").write_bytes(b"not an image")
+    with pytest.raises(FishnbInputError, match="without a partner"):
+        find_pairs(tmp_path)
+    (tmp_path / "right" / "a.png").write_bytes(b"not an image")
+    with pytest.raises(FishnbInputError, match="not a readable image"):
+        read_pair_images(find_pairs(tmp_path)[0], load_rig(dataset / "rig.json"))
+    import shutil
+
+    shutil.copy(find_pairs(dataset)[0].left, tmp_path / "left" / "a.png")
+    shutil.copy(find_pairs(dataset)[0].left, tmp_path / "right" / "a.png")
+    with pytest.raises(FishnbInputError, match="rig's left camera is 2448x2048"):
+        from fishnb.synth.rig import paper_rig
+
+        read_pair_images(find_pairs(tmp_path)[0], paper_rig())
+
+
+def test_evaluation_flags_bad_matches():
+    truth = pd.DataFrame({
+        "pair": "p", "fish": ["a", "b"], "keypoint": "mouth", "length_mm": [40.0, 60.0],
+        "quality_left": "high", "quality_right": "high",
+        "x1_left": [0.0, 200.0], "y1_left": 0.0, "x2_left": [100.0, 300.0], "y2_left": 50.0,
+        "x1_right": [10.0, 210.0], "y1_right": 0.0, "x2_right": [110.0, 310.0], "y2_right": 50.0,
+    })
+    rows = pd.DataFrame({
+        "pair": "p", "status": "measured", "length_mm": [41.0, 59.0, 50.0],
+        "x1_left": [0.0, 200.0, 0.0], "y1_left": 0.0, "x2_left": [100.0, 300.0, 100.0], "y2_left": 50.0,
+        "x1_right": [10.0, 210.0, 210.0], "y1_right": 0.0, "x2_right": [110.0, 310.0, 310.0], "y2_right": 50.0,
+    })
+    annotated = annotate(rows, truth)
+    # Each ground-truth fish takes one prediction: the third maps to nothing on the left.
+    assert annotated["good_match"].tolist() == [True, True, False]
+    result = summary(annotated)
+    assert result["bad_match_pct"] == pytest.approx(100 / 3)
+    assert result["rmse_mm"] == pytest.approx(1.0)

@@ -1,0 +1,55 @@
+import pandas as pd
+import pytest
+
+from fishnb.cli import main
+from tests.stereo_cases import small_dataset
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    return small_dataset(tmp_path_factory.mktemp("nobg"), "noBG", seed=8), small_dataset(tmp_path_factory.mktemp("wbg"), "wBG", seed=9)
+
+
+def test_measure_a_folder_with_the_oracle(datasets, tmp_path, capsys):
+    out = tmp_path / "m.csv"
+    assert main(["measure", "--pairs", str(datasets[0]), "--oracle-noise-px", "1", "--filters", "Di", "--out", str(out)]) == 0
+    rows = pd.read_csv(out)
+    printed = capsys.readouterr().out
+    assert "matched fish" in printed and "match" in printed  # summary and the timing breakdown
+    assert set(rows["components"]) == {"Di"}
+    assert (rows["status"] == "measured").sum() > 0
+    dropped = rows[rows["status"] == "dropped"]
+    assert dropped["reason"].str.startswith("Di:").all() and dropped["length_mm"].isna().all()
+
+
+def test_the_oracle_needs_a_dataset_folder(datasets, tmp_path):
+    folder = datasets[1]
+    left = sorted((folder / "images" / "left").iterdir())[0]
+    right = folder / "images" / "right" / left.name
+    out = tmp_path / "one.parquet"
+    args = ["measure", "--rig", str(folder / "rig.json"), "--left", str(left), "--right", str(right), "--out", str(out), "--session", "2026-05-01", "--oracle-noise-px", "0"]
+    # The oracle needs truth.csv, which only a dataset folder has.
+    assert main(args) == 2
+    assert not out.exists()
+
+
+def test_measure_reports_bad_arguments(tmp_path, capsys):
+    assert main(["measure", "--out", str(tmp_path / "x.csv")]) == 2
+    assert "--pairs" in capsys.readouterr().err
+    assert main(["measure", "--pairs", str(tmp_path), "--out", str(tmp_path / "x.csv"), "--filters", "Qu,Xy", "--oracle-noise-px", "1"]) == 2
+    assert "unknown component(s) Xy" in capsys.readouterr().err
+
+
+def test_ablate_writes_the_eight_combinations_per_scene(datasets, tmp_path):
+    out = tmp_path / "abl"
+    assert main(["ablate", *map(str, datasets), "--oracle-noise-px", "1", "--out", str(out)]) == 0
+    table = pd.read_csv(out / "ablation.csv")
+    assert list(table.columns[:7]) == ["scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]
+    assert sorted(table["scene"].unique()) == ["noBG", "wBG"]
+    assert len(table) == 16 and not table.duplicated(["scene", "Qu", "Te", "Di"]).any()
+    # Filters only remove fish.
+    for scene, part in table.groupby("scene"):
+        none = part[~part.Qu & ~part.Te & ~part.Di]["n_measured"].iloc[0]
+        assert (part["n_measured"] <= none).all()
+    for name in ("ablation_bad_matches.png", "ablation_rmse.png", "timings.json", "measurements.csv", "quality_confusion.csv"):
+        assert (out / name).is_file()
