@@ -407,17 +407,16 @@ def _run_ablate(args, timer: StageTimer) -> int:
     import pandas as pd
 
     from fishnb import plotting
-    from fishnb.evaluate import ABLATION_COLUMNS, ablate_dataset, quality_confusion, read_truth
+    from fishnb.evaluate import ABLATION_COLUMNS, ablate, detect_dataset, detection_boxes, quality_confusion
 
     args.out.mkdir(parents=True, exist_ok=True)
     summaries, measurements, confusions = [], [], []
     for folder in args.datasets:
-        detector = _detector(args, folder)
-        rows, measured, boxes = ablate_dataset(folder, detector, timer=timer)
+        cache = detect_dataset(folder, _detector(args, folder), timer)
+        rows, measured = ablate([cache], timer=timer)
         summaries.append(rows)
         measurements.append(measured)
-        scene = rows["scene"].iloc[0]
-        confusions.append(quality_confusion(boxes, read_truth(folder / "truth.csv")).assign(scene=scene))
+        confusions.append(quality_confusion(detection_boxes(cache), cache.truth).assign(scene=cache.scene))
         pd.concat(summaries).to_csv(args.out / "ablation.csv", index=False, columns=[c for c in ABLATION_COLUMNS if c in rows])
     ablation = pd.concat(summaries, ignore_index=True)
     pd.concat(measurements, ignore_index=True).to_csv(args.out / "measurements.csv", index=False)
@@ -454,7 +453,10 @@ def _version() -> str:
 
 
 def main(argv=None) -> int:
+    from fishnb import compilation_cache
+
     args = build_parser().parse_args(argv)
+    compilation_cache.enable()
     timer = StageTimer()
     try:
         status = args.run(args, timer)

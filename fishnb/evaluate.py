@@ -13,6 +13,7 @@
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -21,7 +22,7 @@ from fishnb.errors import FishnbInputError
 from fishnb.keypoints import QUALITY_CLASSES
 from fishnb.rig import load_rig
 from fishnb.stereo.config import PipelineConfig
-from fishnb.stereo.matching import greedy_assignment, match
+from fishnb.stereo.matching import greedy_assignment
 from fishnb.stereo.pipeline import measure_pair
 from fishnb.stereo.refine import to_gray
 from fishnb.stereo.run import find_pairs, read_pair_images
@@ -130,47 +131,76 @@ def detections_to_table(pair: str, side: str, detections) -> pd.DataFrame:
     return table.assign(pair=pair, side=side, quality=quality)
 
 
-def ablate_dataset(folder, detector, base_config=None, timer=None, progress: bool = True):
-    """All 8 Qu/Te/Di combinations on one dataset folder (synthetic layout).
+class PairCache(NamedTuple):
+    """What the ablation reuses for one pair: its detections and grey images."""
 
-    Detection and matching run once per pair; each combination then refines,
-    triangulates and filters.  Returns ``(summary rows, all measurement rows
-    with a ``components`` column, detection boxes for the quality confusion)``.
-    """
+    name: str
+    left: object
+    right: object
+    gray_left: np.ndarray
+    gray_right: np.ndarray
+
+
+class DatasetCache(NamedTuple):
+    """A detected dataset: rig, ground truth, scene name and per-pair caches."""
+
+    scene: str
+    rig: object
+    truth: pd.DataFrame
+    pairs: list
+
+
+def detect_dataset(folder, detector, timer: StageTimer | None = None, progress: bool = True) -> DatasetCache:
+    """Read and detect every pair of a dataset folder (synthetic layout) once."""
     folder = Path(folder)
     timer = timer or StageTimer()
-    base_config = base_config or PipelineConfig()
     rig = load_rig(folder / "rig.json")
     truth = read_truth(folder / "truth.csv")
-    scene = json.loads((folder / "meta.json").read_text()).get("scene", folder.name) if (folder / "meta.json").is_file() else folder.name
+    meta = folder / "meta.json"
+    scene = json.loads(meta.read_text()).get("scene", folder.name) if meta.is_file() else folder.name
     pairs = find_pairs(folder)
-    configs = _configs(base_config)
-    measured = {config.components: [] for config in configs}
-    boxes = []
     if progress:
         from tqdm.auto import tqdm
 
-        pairs = tqdm(pairs, desc=f"ablate {scene}", unit="pair")
+        pairs = tqdm(pairs, desc=f"detect {scene}", unit="pair")
+    cached = []
     for pair in pairs:
         with timer.stage("read"):
             image_left, image_right = read_pair_images(pair, rig)
             gray = to_gray(image_left), to_gray(image_right)
         with timer.stage("detect"):
             left, right = detector(pair.name, image_left, image_right, timer)
-        boxes += [detections_to_table(pair.name, "left", left), detections_to_table(pair.name, "right", right)]
-        with timer.stage("match"):
-            matches = match(rig, left, right, base_config)
-        for config in configs:
-            rows = measure_pair(rig, left, right, *gray, config=config, timer=timer, pair=pair.name, matches=matches)
-            measured[config.components].append(rows)
+        cached.append(PairCache(pair.name, left, right, *gray))
+    return DatasetCache(scene, rig, truth, cached)
+
+
+def run_config(cache: DatasetCache, config: PipelineConfig, timer: StageTimer | None = None) -> pd.DataFrame:
+    """Measure every cached pair with ``config`` and annotate the rows against the ground truth."""
+    timer = timer or StageTimer()
+    tables = [
+        measure_pair(cache.rig, p.left, p.right, p.gray_left, p.gray_right, config=config, timer=timer, pair=p.name)
+        for p in cache.pairs
+    ]
+    table = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+    return annotate(table, cache.truth).assign(scene=cache.scene) if len(table) else table
+
+
+def ablate(caches: list[DatasetCache], base_config: PipelineConfig | None = None, timer: StageTimer | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """All 8 Qu/Te/Di combinations per dataset: ``(one summary row each, all annotated measurement rows)``."""
+    base_config = base_config or PipelineConfig()
     summaries, tables = [], []
-    for config in configs:
-        table = pd.concat(measured[config.components], ignore_index=True) if measured[config.components] else pd.DataFrame()
-        annotated = annotate(table, truth) if len(table) else table
-        numbers = summary(annotated) if len(annotated) else {}
-        summaries.append({"scene": scene, "Qu": config.quality_filter, "Te": config.template_refinement, "Di": config.direction_filter, **numbers, "n_pairs": len(measured[config.components])})
-        tables.append(annotated.assign(scene=scene))
-    return pd.DataFrame(summaries), pd.concat(tables, ignore_index=True), pd.concat(boxes, ignore_index=True)
+    for cache in caches:
+        for config in _configs(base_config):
+            annotated = run_config(cache, config, timer)
+            numbers = summary(annotated) if len(annotated) else {}
+            summaries.append({"scene": cache.scene, "Qu": config.quality_filter, "Te": config.template_refinement, "Di": config.direction_filter, **numbers, "n_pairs": len(cache.pairs)})
+            tables.append(annotated)
+    return pd.DataFrame(summaries), pd.concat(tables, ignore_index=True)
+
+
+def detection_boxes(cache: DatasetCache) -> pd.DataFrame:
+    """Boxes and predicted quality of every detection of a cached dataset (for :func:`quality_confusion`)."""
+    return pd.concat([detections_to_table(p.name, side, getattr(p, side)) for p in cache.pairs for side in ("left", "right")], ignore_index=True)
 
 
 def read_truth(path) -> pd.DataFrame:
@@ -183,3 +213,29 @@ def read_truth(path) -> pd.DataFrame:
         if column in truth:
             truth[column] = truth[column].astype(str)
     return truth
+
+
+def keypoint_noise_rmse(rig, truth: pd.DataFrame, noise_px: float, draws: int = 100, seed: int = 0, fish=None) -> float:
+    """Length RMSE that keypoint noise alone causes: a Monte-Carlo of the triangulation.
+
+    The true mouth and caudal-fin pixels of the fish labelled in both images
+    (or of ``fish``, ``(pair, fish)`` pairs) get Gaussian noise of
+    ``noise_px`` in both images, ``draws`` times, and are triangulated
+    exactly; the RMSE against the true lengths is what a perfect matcher
+    with that detector noise would reach.
+    """
+    both = truth[(truth["quality_left"] != "") & (truth["quality_right"] != "")]
+    if fish is not None:
+        keep = pd.MultiIndex.from_tuples(list(fish), names=["pair", "fish"])
+        both = both.set_index(["pair", "fish"]).loc[lambda t: t.index.isin(keep)].reset_index()
+    ends = both[both["keypoint"].isin(["mouth", "caudal_fin"])].sort_values(["pair", "fish", "keypoint"])
+    uv = ends[["u_left", "v_left", "u_right", "v_right"]].to_numpy(float).reshape(-1, 2, 4)  # caudal_fin, mouth
+    lengths = ends.groupby(["pair", "fish"], sort=True)["length_mm"].first().to_numpy()
+    if len(uv) == 0:
+        return np.nan
+    rng = np.random.default_rng(seed)
+    noisy = uv[None] + rng.normal(0.0, noise_px, (draws, *uv.shape))
+    result = rig.triangulate(noisy[..., :2], noisy[..., 2:])
+    points = np.asarray(result.p_world)
+    error = np.linalg.norm(points[:, :, 0] - points[:, :, 1], axis=-1) - lengths[None]
+    return float(np.sqrt(np.nanmean(error**2)))

@@ -28,7 +28,13 @@ class NotebookSetup:
 
 
 def setup(name: str = "notebook") -> NotebookSetup:
-    """Read ``FISHNB_FAST`` and ``FISHNB_NOTEBOOK_OUT``, create the output folder, set figure defaults."""
+    """Read ``FISHNB_FAST`` and ``FISHNB_NOTEBOOK_OUT``, create the output folder, set figure defaults.
+
+    Also turns on the on-disk compilation cache (:mod:`fishnb.compilation_cache`).
+    """
+    from fishnb import compilation_cache
+
+    compilation_cache.enable()
     fast = os.environ.get("FISHNB_FAST", "0") == "1"
     out = Path(os.environ.get("FISHNB_NOTEBOOK_OUT", Path.cwd() / "out")) / name
     out.mkdir(parents=True, exist_ok=True)

@@ -497,6 +497,24 @@ def refinement_before_after(image_left, image_right, uv_left, uv_before, uv_afte
     return fig
 
 
+def measured_vs_true(annotated, title: str = ""):
+    """Measured against true length of the kept fish, per scene, with RMSE and bad matches in the legend."""
+    from fishnb.evaluate import summary
+
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    for scene, rows in annotated.groupby("scene", sort=False):
+        numbers = summary(rows)
+        kept = rows[(rows["status"] == "measured") & rows["good_match"]]
+        ax.scatter(kept["true_length_mm"], kept["length_mm"], s=12, label=f"{scene}: RMSE {numbers['rmse_mm']:.2f} mm, bad {numbers['bad_match_pct']:.1f} %, n={numbers['n_measured']}")
+    ax.plot([10, 85], [10, 85], color="k", lw=0.7)
+    ax.set_xlabel("true length (mm)")
+    ax.set_ylabel("measured length (mm)")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
 # ---------------------------------------------------------------- growth
 
 GROUP_COLOURS = plt.cm.tab10.colors
@@ -558,7 +576,8 @@ def plot_group_growth(growth, ax=None, colour="tab:blue", label: str | None = No
         ax.plot(grid, von_bertalanffy_mm(grid, *truth), color="k", ls=":", lw=1.2, label="truth (simulated)")
     ax.set_xlabel("days since the first session")
     ax.set_ylabel("median fish length (mm)")
-    ax.legend(fontsize=7, loc="lower right")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="lower right")
     return fig
 
 

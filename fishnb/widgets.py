@@ -4,6 +4,8 @@ Each function returns a widget (a ``VBox`` of controls and an output area)
 whose figure is redrawn by a ``fishnb.plotting`` function when a control moves.
 """
 
+from dataclasses import replace
+
 import ipywidgets as widgets
 import matplotlib.pyplot as plt
 
@@ -23,7 +25,8 @@ def interactive_figure(draw, controls: dict) -> widgets.VBox:
     for control in controls.values():
         control.observe(redraw, names="value")
     redraw()
-    return widgets.VBox([widgets.HBox(list(controls.values())), output])
+    row = widgets.HBox(list(controls.values()), layout=widgets.Layout(flex_flow="row wrap"))
+    return widgets.VBox([row, output])
 
 # ---------------------------------------------------------------- geometry
 
@@ -97,6 +100,37 @@ def length_bias_explorer(rig, depths_mm=None, lateral=None, fish_length_mm: floa
     return interactive_figure(draw, controls)
 
 # ---------------------------------------------------------------- stereo
+
+def ablation_explorer(caches) -> widgets.VBox:
+    """Toggle Qu/Te/Di and move the thresholds; the measured-vs-true plot, RMSE and bad matches update.
+
+    ``caches`` are detected datasets (:func:`fishnb.evaluate.detect_dataset`):
+    the detector does not run again, only matching, refinement and filters.
+    """
+    import pandas as pd
+
+    from fishnb import plotting
+    from fishnb.evaluate import run_config
+    from fishnb.stereo.config import PipelineConfig
+
+    base = PipelineConfig()
+    controls = {
+        "Qu": widgets.Checkbox(value=base.quality_filter, description="Qu (quality)"),
+        "Te": widgets.Checkbox(value=base.template_refinement, description="Te (template)"),
+        "Di": widgets.Checkbox(value=base.direction_filter, description="Di (direction)"),
+        "min_aspect": widgets.FloatSlider(value=base.min_aspect, min=0.5, max=3.0, step=0.1, description="aspect w/h"),
+        "min_axis_angle_deg": widgets.FloatSlider(value=base.min_axis_angle_deg, min=0.0, max=80.0, step=5.0, description="angle deg"),
+        "epipolar_cap_px": widgets.FloatSlider(value=base.epipolar_cap_px, min=10.0, max=400.0, step=10.0, description="cap px"),
+        "band_px": widgets.FloatSlider(value=base.band_px, min=1.0, max=15.0, step=1.0, description="band px"),
+    }
+
+    def draw(Qu, Te, Di, **thresholds):
+        config = replace(base, quality_filter=Qu, template_refinement=Te, direction_filter=Di, **thresholds)
+        rows = pd.concat([run_config(cache, config) for cache in caches], ignore_index=True)
+        return plotting.measured_vs_true(rows, f"components: {config.components}")
+
+    return interactive_figure(draw, controls)
+
 
 # ---------------------------------------------------------------- growth
 

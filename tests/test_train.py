@@ -7,6 +7,7 @@ weights (stage 2 leaves them untouched).
 """
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -89,18 +90,23 @@ def test_evaluation_metrics_on_known_cases():
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
+    """One tiny epoch of each stage, run with relative paths from the data folder (as the README's command)."""
     from fishnb.train.__main__ import main
 
     root = tmp_path_factory.mktemp("train")
     rng = np.random.default_rng(0)
     train = toy_dataset(root / "toy", rng, pairs=4)
-    held_out = toy_dataset(root / "held_out", rng, pairs=2)
-    run = root / "run"
-    argv = ["--data", str(train), "--eval", str(held_out), "--out", str(run), "--imgsz", str(IMGSZ), "--crop", "160",
+    toy_dataset(root / "held_out", rng, pairs=2)
+    argv = ["--data", "toy", "--eval", "held_out", "--out", "run", "--imgsz", str(IMGSZ), "--crop", "160",
             "--epochs", "1", "--batch", "4", "--val-fraction", "0.25", "--quality-epochs", "1", "--quality-batch", "4",
-            "--model-out", str(root / "published" / "toy.onnx")]
-    assert main(argv) == 0
-    return run, train, root / "published"
+            "--set", "warmup_epochs=0", "--model-out", "published/toy.onnx"]
+    cwd = os.getcwd()
+    os.chdir(root)
+    try:
+        assert main(argv) == 0
+    finally:
+        os.chdir(cwd)
+    return root / "run", train, root / "published"
 
 
 def test_smoke_run_exports_a_model_that_fishnb_detect_accepts(smoke_run):
@@ -122,7 +128,8 @@ def test_smoke_run_summary(smoke_run):
     run, _, _ = smoke_run
     summary = json.loads((run / "summary.json").read_text())
     assert summary["train_datasets"][0]["images"] == 8 and summary["crops"]["val"] == 2
-    assert summary["command"].startswith("python -m fishnb.train --data")
+    assert summary["command"].startswith("python -m fishnb.train --data toy")
+    assert summary["stage1"]["settings"]["warmup_epochs"] == 0
     metrics = summary["evaluation"]["toy"]
     assert metrics["images"] == 4 and metrics["fish"] == 12
     for key in ("pose_map50", "pose_map50_95", "recall50_high_medium", "quality_confusion_per_predicted"):

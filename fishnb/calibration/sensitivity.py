@@ -66,19 +66,22 @@ def perturbed_rig(rig: StereoRig, distance_error_mm: float = 0.0, normal_error_d
 def fish_grid(rig: StereoRig, depths_mm, lateral, fish_length_mm: float, direction=(1.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """Fish end points ``(d, l, 2, 3)`` centred at each depth behind the glass and lateral position.
 
-    ``lateral`` are fractions of the depth (±0.4 spans most of the shared
-    field of view); the fish lies along ``direction`` (made orthogonal to
-    the glass normal), centred between the cameras.  Also returns whether both
+    ``lateral`` are fractions of the distance from the cameras along the
+    image rows (±0.4 spans most of the shared field of view), from the point
+    in front of the middle of the baseline; the fish lies along
+    ``direction`` (world frame: ``(1, 0, 0)`` side-on along the rows,
+    ``(0, 0, 1)`` swimming away from the cameras).  Also returns whether both
     ends are seen by both cameras.
     """
     port = rig.port
     normal = np.asarray(port.normal)
-    direction = np.asarray(direction, float) - (np.asarray(direction, float) @ normal) * normal
-    direction /= np.linalg.norm(direction)
+    direction = np.asarray(direction, float) / np.linalg.norm(direction)
+    rows = np.array([1.0, 0.0, 0.0]) - normal[0] * normal
+    rows /= np.linalg.norm(rows)
     depths = np.asarray(depths_mm, float)[:, None, None]
     lateral = np.asarray(lateral, float)[None, :, None]
     glass = float(port.distance + port.thickness)
-    centre = np.array([rig.baseline_mm / 2, 0.0, 0.0]) + (glass + depths) * normal + lateral * (glass + depths) * direction
+    centre = np.array([rig.baseline_mm / 2, 0.0, 0.0]) + (glass + depths) * (normal + lateral * rows)
     ends = centre[..., None, :] + np.array([-0.5, 0.5])[:, None] * fish_length_mm * direction
     uv_l, uv_r, ok_l, ok_r = (np.asarray(a) for a in rig.project(ends))
     seen = ok_l & ok_r

@@ -47,7 +47,7 @@ def train_stage1(
             device=device,
             workers=workers,
             seed=seed,
-            project=str(out),
+            project=str(out.resolve()),  # ultralytics puts a relative project under its runs folder
             name="stage1",
             exist_ok=True,
             pretrained=False,

@@ -1,0 +1,82 @@
+"""Stereo pipeline speed on the embedded sample: refinement vs its naive reference, pairs per second end to end."""
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+import fishnb  # noqa: F401  (float64)
+from fishnb.detect.oracle import OracleDetector
+from fishnb.evaluate import read_truth
+from fishnb.rig import load_rig
+from fishnb.stereo.config import PipelineConfig
+from fishnb.stereo.matching import match
+from fishnb.stereo.pipeline import keypoint_curves
+from fishnb.stereo.refine import band_mask, band_mask_naive, refine_keypoints, to_gray
+from fishnb.stereo.run import OnnxDetector, find_pairs, measure_pairs, read_pair_images
+from fishnb.timing import StageTimer
+
+SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample"
+
+
+def sample_datasets() -> list[Path]:
+    return sorted(p for p in SAMPLE.iterdir() if (p / "truth.csv").is_file() and (p / "images").is_dir())
+
+
+def refinement_speedup(folder: Path, n_fish: int) -> dict:
+    """Naive (every candidate against every curve segment) vs the windowed band mask, same keypoints."""
+    rig = load_rig(folder / "rig.json")
+    pair = find_pairs(folder)[0]
+    gray = tuple(to_gray(image) for image in read_pair_images(pair, rig))
+    left, right = OracleDetector(read_truth(folder / "truth.csv"), 2.0)(pair.name)
+    config = PipelineConfig(template_refinement=True)
+    matches = match(rig, left, right, config)
+    uv_left, uv_right = left.keypoints_px[matches.left][:n_fish], right.keypoints_px[matches.right][:n_fish]
+    curves, valid = keypoint_curves(rig, uv_left, config)
+    seconds = {}
+    for name, mask in (("fast", band_mask), ("naive", band_mask_naive)):
+        start = time.perf_counter()
+        result = refine_keypoints(*gray, uv_left, uv_right, curves, valid, config, mask)
+        seconds[name] = time.perf_counter() - start
+        seconds[f"{name}_result"] = result
+    identical = bool(np.array_equal(seconds["fast_result"].uv_right, seconds["naive_result"].uv_right))
+    n_keypoints = uv_left.shape[0] * uv_left.shape[1]
+    return {
+        "refine_keypoints": int(n_keypoints),
+        "refine_fast_ms_per_keypoint": 1e3 * seconds["fast"] / n_keypoints,
+        "refine_naive_ms_per_keypoint": 1e3 * seconds["naive"] / n_keypoints,
+        "refine_speedup_vs_naive": seconds["naive"] / seconds["fast"],
+        "refine_identical_to_naive": identical,
+    }
+
+
+def pipeline_speed(folders: list[Path], components: str) -> dict:
+    """Pairs per second with the shipped model, after one warm-up pair (compilation excluded)."""
+    detector = OnnxDetector()
+    config = PipelineConfig().with_components(components)
+    timer, n_pairs, wall = StageTimer(), 0, 0.0
+    for folder in folders:
+        rig = load_rig(folder / "rig.json")
+        pairs = find_pairs(folder)
+        measure_pairs(rig, pairs[:1], detector, config=config, progress=False)
+        start = time.perf_counter()
+        measure_pairs(rig, pairs, detector, config=config, timer=timer, progress=False)
+        wall += time.perf_counter() - start
+        n_pairs += len(pairs)
+    network = timer.seconds.get("network", 0.0)
+    key = components.replace(",", "_")
+    results = {f"pipeline_{key}_pairs_per_s": n_pairs / wall, f"pipeline_{key}_non_network_share": 1.0 - network / wall}
+    results.update({f"pipeline_{key}_{name}_s_per_pair": s / n_pairs for name, s in timer.seconds.items()})
+    return results
+
+
+def run(quick: bool = False) -> dict:
+    folders = sample_datasets()
+    results = refinement_speedup(folders[0], n_fish=4 if quick else 20)
+    default = pipeline_speed(folders, "Qu,Di")
+    results.update(default)
+    results["pipeline_pairs_per_s"] = default["pipeline_Qu_Di_pairs_per_s"]
+    results["pipeline_non_network_share"] = default["pipeline_Qu_Di_non_network_share"]
+    if not quick:
+        results.update(pipeline_speed(folders, "Qu,Te,Di"))
+    return results
