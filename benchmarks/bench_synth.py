@@ -17,7 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fishnb.synth.dataset import SynthOptions, synthesize
+from fishnb.synth.dataset import SynthOptions, synthesize, texture_bank
+from fishnb.synth.rig import SENSOR_SIZE
 
 
 def _seconds(out: Path, options: SynthOptions, workers: int) -> float:
@@ -41,6 +42,7 @@ def run(quick: bool = False) -> dict:
         results["synth_pairs_per_s"] = round(_steady_rate(out, pairs, "png", 2), 3)
         results["synth_png_mb_per_image"] = round(np.mean([p.stat().st_size for p in (out / "images" / "left").glob("*.png")]) / 1e6, 2)
         image = cv2.imread(str(next((out / "images" / "left").glob("*.png"))))
+        texture_bank(1, SENSOR_SIZE[0]).fill()
         results["synth_pairs_per_s_1worker"] = round(_steady_rate(out, pairs, "png", 1), 3)
         results["synth_pairs_per_s_jpg"] = round(_steady_rate(out, pairs, "jpg", 2), 3)
         params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]

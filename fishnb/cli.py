@@ -204,7 +204,10 @@ def _add_synth(sub, common):
     p.add_argument("--start-date", default="2025-03-03", help="ISO date of the first session (default %(default)s)")
     p.add_argument("--frames", type=int, default=1, help="consecutive frames per clip, in which the fish swim on (default %(default)s)")
     p.add_argument("--fps", type=float, default=4.0, help="frame rate within a clip (default %(default)s)")
-    p.add_argument("--fish", type=_int_range, default=(20, 50), metavar="MIN,MAX", help="fish placed in view per clip (default 20,50)")
+    p.add_argument(
+        "--fish", type=_int_range, default=(30, 70), metavar="MIN,MAX",
+        help="fish placed in the cameras' view per clip; about 80%% are labelled (default 30,70: about 20-50 labelled)",
+    )
     p.add_argument("--population", type=int, default=0, help="fish in the tank (default: max(60, 1.5 x MAX))")
     p.add_argument("--size", type=_size, default=None, metavar="WxH", help="image size; the rig's sensors are resampled (default: the rig's)")
     p.add_argument("--rig", type=Path, default=None, help="rig.json to render with (default: a random rig of the paper's family from the seed)")
@@ -226,6 +229,8 @@ def _run_synth(args, timer: StageTimer) -> int:
 
     with timer.stage("rig"):
         rig = load_rig(args.rig) if args.rig else None
+    if rig is not None and (rig.port_left is None or rig.port_right is None):
+        raise FishnbInputError(f"{args.rig}: the rig has no glass port ('port'); the synthetic aquarium renders through the glass")
     if args.keypoints_only:
         import numpy as np
 
@@ -269,7 +274,7 @@ def _add_growth(sub, common):
     p.add_argument("--min-angle", type=float, default=45.0, help="minimum angle (deg) of the fish's axis to the optical axis; 0 = off (default %(default)s)")
     p.add_argument("--max-reprojection", type=float, default=None, metavar="PX", help="drop measurements with a larger reprojection error (default: off)")
     p.add_argument("--no-link", action="store_true", help="do not link frames into tracks (each measurement counts alone)")
-    p.add_argument("--max-step-mm", type=float, default=12.0, help="track linking: body-centre move per frame (default %(default)s)")
+    p.add_argument("--max-step-mm", type=float, default=40.0, help="track linking: body-centre move per frame (default %(default)s, for ~4 fps)")
     p.add_argument("--max-turn-deg", type=float, default=30.0, help="track linking: turn of the fish's axis per frame (default %(default)s)")
     p.add_argument("--max-gap", type=int, default=2, help="track linking: frames a fish may be missed inside a track (default %(default)s)")
     p.add_argument("--min-tracks", type=int, default=5, help="tracks a session needs to enter the fit (default %(default)s)")
@@ -431,7 +436,38 @@ def _run_ablate(args, timer: StageTimer) -> int:
     return 0
 
 
-_COMMANDS = [_add_lengths, _add_detect, _add_calibrate, _add_synth, _add_measure, _add_ablate, _add_growth]
+def _add_demo(sub, common):
+    p = sub.add_parser(
+        "demo",
+        parents=[common],
+        help="the whole pipeline on the embedded sample (about 2 minutes)",
+        description="Lengths from stereo keypoints; detection, matching, refinement, filters and lengths in all 8 "
+        "Qu/Te/Di combinations on both sample scenes, against the ground truth; growth over the sample's sessions.",
+    )
+    p.add_argument("--out", type=Path, default=Path("fishnb-demo"), help="output folder (default %(default)s)")
+    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped one)")
+    p.set_defaults(run=_run_demo)
+
+
+def _run_demo(args, timer: StageTimer) -> int:
+    import time
+
+    from fishnb.demo import run_demo
+
+    start = time.perf_counter()
+    results = run_demo(args.out, args.model, timer=timer)
+    print(f"\n== fishnb demo done in {time.perf_counter() - start:.0f} s -> {args.out}/")
+    for scene in ("noBG", "wBG"):
+        if f"{scene}_rmse_mm" in results:
+            print(f"  {scene}, Qu+Di: length RMSE {results[f'{scene}_rmse_mm']:.2f} mm, bad matches {results[f'{scene}_bad_match_pct']:.1f} %, "
+                  f"{results[f'{scene}_n_measured']:.0f} fish measured")
+    print(f"  growth ({results['model']}): L_inf {results['L_inf_mm']} mm, k {results['k_per_day']} per day")
+    if not args.timings:
+        print(timer.report())
+    return 0
+
+
+_COMMANDS = [_add_demo, _add_lengths, _add_detect, _add_calibrate, _add_synth, _add_measure, _add_ablate, _add_growth]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -77,9 +77,11 @@ def annotate(measurements: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
 
 
 def summary(annotated: pd.DataFrame) -> dict:
-    """Bad-match percentage, length RMSE and counts over the measured rows of an annotated table."""
+    """Bad-match percentage, length RMSE and counts over the measured rows of an annotated table (NaN when there are none)."""
+    if len(annotated) == 0:
+        annotated = pd.DataFrame(columns=["status", "good_match", "length_mm", "true_length_mm", "truth_left", "truth_right"])
     measured = annotated[annotated["status"] == "measured"]
-    good = measured[measured["good_match"]]
+    good = measured[measured["good_match"].astype(bool)]
     error = good["length_mm"] - good["true_length_mm"]
     unmapped = int((measured["truth_left"] == "").sum() + (measured["truth_right"] == "").sum())
     return {
@@ -192,7 +194,7 @@ def ablate(caches: list[DatasetCache], base_config: PipelineConfig | None = None
     for cache in caches:
         for config in _configs(base_config):
             annotated = run_config(cache, config, timer)
-            numbers = summary(annotated) if len(annotated) else {}
+            numbers = summary(annotated)
             summaries.append({"scene": cache.scene, "Qu": config.quality_filter, "Te": config.template_refinement, "Di": config.direction_filter, **numbers, "n_pairs": len(cache.pairs)})
             tables.append(annotated)
     return pd.DataFrame(summaries), pd.concat(tables, ignore_index=True)

@@ -248,6 +248,7 @@ def calibration_uncertainty(report: dict):
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [1, 1.1]})
     axes[0].barh(names, shown, color=np.where(angular, "#9467bd", "#1f77b4"))
     axes[0].set_xscale("log")
+    axes[0].xaxis.set_minor_formatter(plt.NullFormatter())
     axes[0].set_xlabel("standard deviation (deg for angles, mm for lengths, px for intrinsics)")
     axes[0].invert_yaxis()
     image = axes[1].imshow(np.asarray(u["correlation"]), cmap="RdBu_r", vmin=-1, vmax=1)
@@ -340,7 +341,8 @@ def plot_quality_distribution(detections, by: str = "image", ax=None):
         bottom += values
     ax.set_ylabel("detections")
     ax.tick_params(axis="x", labelrotation=30, labelsize=7)
-    ax.legend(fontsize=7)
+    if len(counts):
+        ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
 

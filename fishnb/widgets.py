@@ -12,6 +12,8 @@ import matplotlib.pyplot as plt
 
 def interactive_figure(draw, controls: dict) -> widgets.VBox:
     """Controls plus an output area that shows ``draw(**values)``'s figure, redrawn on every change."""
+    from IPython.display import display
+
     output = widgets.Output()
 
     def redraw(_=None):
@@ -19,7 +21,7 @@ def interactive_figure(draw, controls: dict) -> widgets.VBox:
         with output:
             output.clear_output(wait=True)
             figure = draw(**values)
-            plt.show(figure)
+            display(figure)
             plt.close(figure)
 
     for control in controls.values():

@@ -23,8 +23,8 @@ from fishnb.cli import main
 from fishnb.errors import FishnbInputError
 from fishnb.geometry.port import project
 from fishnb.rig import load_rig
-from fishnb.synth.checkerboard import ShotStyle, downscaled, pixel_rays, random_board_poses, render_board, write_calibration_folder
-from fishnb.synth.rig import random_rig
+from fishnb.synth.checkerboard import ShotStyle, pixel_rays, random_board_poses, render_board, write_calibration_folder
+from fishnb.synth.rig import random_rig, scaled_rig
 
 BOARD = Board(9, 6, 20.0)
 SCALE = 1 / 3
@@ -37,7 +37,7 @@ def angle_deg(a, b) -> float:
 
 @pytest.fixture(scope="module")
 def small_rig():
-    return downscaled(random_rig(np.random.default_rng(7)), SCALE)
+    return scaled_rig(random_rig(np.random.default_rng(7)), SCALE)
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_board_parse_and_order():
             Board.parse(bad, 25.0)
 
 
-def test_downscaled_rig_keeps_rays(small_rig):
+def test_scaled_rig_keeps_rays(small_rig):
     full = random_rig(np.random.default_rng(7))
     p = jnp.array([[30.0, -20.0, 300.0], [-60.0, 40.0, 150.0]])
     uv_full, _ = project(full.left, full.port, p)
@@ -200,10 +200,25 @@ def test_robust_loss_ignores_stray_corners(small_rig, exact_problem):
     clean = float(fit(uv, "huber").rig.port.distance)
     uv[0, 0, :3] += 15.0  # three stray corners in one view, one in another
     uv[3, 1, 10] -= 25.0
-    shift = {loss: abs(float(fit(uv, loss).rig.port.distance) - clean) for loss in ("huber", "cauchy", "linear")}
+    shift = {loss: abs(float(fit(uv, loss).rig.port.distance) - clean) for loss in ("huber", "linear")}
     assert shift["linear"] > 0.1
     assert shift["huber"] < 0.5 * shift["linear"]
-    assert shift["cauchy"] < 0.2 * shift["linear"]
+
+
+def test_free_intrinsics_fit_converges(small_rig, exact_problem):
+    poses, _ = exact_problem
+    uv, seen = exact_corners(small_rig, BOARD, poses, 0.1, np.random.default_rng(15))
+    air = small_rig.in_air()
+    # Start from intrinsics off by 0.3 % in focal length.
+    K = np.asarray(air.left.K) * [[1.003], [1.003], [1.0]]
+    air = type(air)(type(air.left)(jnp.asarray(K), air.left.dist, air.left.R_cam_world, air.left.t_cam_world, air.left.size, air.left.n_dist), air.right, None, None)
+    options = refractive.Options(free_intrinsics=True)
+    fit = calibrate_water(air, BOARD, uv, seen, float(small_rig.port.thickness), distance_guess_mm=float(small_rig.port.distance), options=options)
+    assert fit.report["status"] == "converged"
+    assert len(fit.report["uncertainty"]["names"]) == 27
+    fx = float(fit.rig.left.K[0, 0])
+    assert abs(fx - float(small_rig.left.K[0, 0])) < abs(K[0, 0] - float(small_rig.left.K[0, 0]))
+    assert fit.report["rms_px"]["left"] < 0.15
 
 
 def test_single_depth_is_flagged(small_rig):

@@ -49,12 +49,3 @@ def test_standard_error_matches_monte_carlo():
     ])
     np.testing.assert_allclose(samples.std(axis=0), linear, rtol=0.15)
     assert (linear > 0).all()
-
-
-def test_bias_explorer_redraws(rig):
-    from fishnb import widgets
-
-    box = widgets.length_bias_explorer(rig, np.linspace(100, 300, 4), np.linspace(-0.2, 0.2, 3))
-    sliders = box.children[0].children
-    assert len(sliders) == 4
-    sliders[1].value = 1.5  # redraws without error

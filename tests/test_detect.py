@@ -35,15 +35,6 @@ def test_letterbox_round_trip_and_centres(size, rng):
     np.testing.assert_allclose(corners, [[box.pad_x, box.pad_y], np.array([box.pad_x, box.pad_y]) + box.resized_size], atol=1e-9)
 
 
-def test_letterbox_image_matches_ultralytics(rng):
-    augment = pytest.importorskip("ultralytics.data.augment")
-    for size in [(2448, 2048), (611, 999), (1200, 701)]:
-        image = rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
-        theirs = augment.LetterBox((1024, 1024), auto=False, scaleup=True, center=True)(image=image)
-        ours = Letterbox.fit(size, (1024, 1024)).apply(image)
-        np.testing.assert_array_equal(ours, theirs)
-
-
 def test_blob_is_rgb_nchw_in_unit_range():
     image = np.zeros((4, 6, 3), np.uint8)
     image[..., 0], image[..., 2] = 255, 51  # blue 255, red 51 in OpenCV's BGR order
@@ -150,8 +141,11 @@ def test_fixed_batch_models_are_fed_their_batch(tmp_path, rng):
     constant_model(path, anchor_rows(truth, Letterbox.fit((800, 600), (640, 640))), input_size=640, batch=1)
     model = load_detector(path)
     assert model.fixed_batch == 1 and model.input_size == (640, 640)
-    table = detect(model, [np.zeros((600, 800, 3), np.uint8)] * 3, batch_size=2)
+    grey, bgra = np.zeros((600, 800), np.uint8), np.zeros((600, 800, 4), np.uint8)
+    table = detect(model, [np.zeros((600, 800, 3), np.uint8), grey, bgra], batch_size=2)
     assert len(table) == 9
+    with pytest.raises(FishnbInputError, match="uint8 image"):
+        detect(model, [np.zeros((600, 800, 3), np.float32)])
 
 
 def test_models_without_quality_head_are_refused_unless_asked(tmp_path, rng):

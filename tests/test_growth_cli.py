@@ -71,3 +71,12 @@ def test_too_few_fish_for_a_curve_still_writes_a_report(tables, tmp_path, capsys
     fit = json.loads((tmp_path / "growth_fit.json").read_text())
     assert fit["model"] in ("none", "linear") and fit["warnings"]
     assert (tmp_path / "report.md").exists()
+
+
+def test_a_minimal_table_of_session_and_length_is_enough(tables, tmp_path):
+    full = pd.read_csv(tables[0])
+    minimal = full.loc[full["status"] == "measured", ["session", "length_mm"]]
+    minimal.to_csv(tmp_path / "minimal.csv", index=False)
+    assert main(["growth", str(tmp_path / "minimal.csv"), "--out", str(tmp_path / "out"), "--bootstrap", "200"]) == 0
+    fit = json.loads((tmp_path / "out" / "growth_fit.json").read_text())
+    assert fit["n_tracks"] == len(minimal) and fit["n_sessions"] == 6 and fit["linear_slope_mm_per_day"] > 0

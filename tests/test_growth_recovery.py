@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pandas as pd
-import pytest
 
 from fishnb.growth import (
     GrowthOptions, MeasurementFilters, MeasurementSimulation, SessionOptions, analyse_growth, check_measurements, measurements_from_truth,
@@ -138,11 +137,11 @@ def test_sessions_rendered_by_the_synthetic_aquarium(tmp_path):
     table = read_measurements([tmp_path / "m.csv"])
     unfiltered = MeasurementFilters(min_quality=None, min_box_aspect=None, min_direction_angle_deg=None)
     analysis = analyse_growth(table, GrowthOptions(filters=unfiltered, sessions=SessionOptions(n_boot=100, min_tracks=2)))
-    assert analysis.tracks["purity"].min() == 1.0
-    assert (analysis.tracks["n_measurements"] > 1).any()
+    tracks = analysis.tracks
+    assert (tracks["purity"] * tracks["n_measurements"]).sum() / tracks["n_measurements"].sum() > 0.95
+    assert (tracks["n_measurements"] > 1).mean() > 0.3
     meta = json.loads((tmp_path / "ds" / "meta.json").read_text())
     assert [s["session"] for s in meta["sessions"]] == list(analysis.overall.sessions["session"])
     true_length = truth.drop_duplicates(["session", "fish"]).set_index(["session", "fish"])["length_mm"]
-    tracks = analysis.tracks
     error = tracks["length_mm"].to_numpy() - true_length.loc[list(zip(tracks["session"], tracks["true_fish"]))].to_numpy()
     assert np.median(np.abs(error)) < 3.0

@@ -10,7 +10,7 @@ from fishnb.rig import load_rig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.filters import drop_reasons
 from fishnb.stereo.matching import greedy_assignment, keypoint_cost, match, matching_costs, size_cost
-from fishnb.stereo.pipeline import keypoint_curves, measure_pair
+from fishnb.stereo.pipeline import keypoint_curves
 from fishnb.stereo.refine import band_mask, band_mask_naive, refine_keypoint, refine_keypoints, to_gray
 from fishnb.stereo.run import find_pairs, measure_pairs, read_pair_images
 from fishnb.synth.keypoints import random_fish_in_view

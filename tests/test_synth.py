@@ -124,7 +124,7 @@ def test_class_mix_is_like_a_real_tank(dataset):
     for side in ("left", "right"):
         mix = stats[side]["quality_mix"]
         assert mix["high"] < 0.5, mix
-        assert abs(sum(mix.values()) - 1) < 1e-6
+        assert abs(sum(mix.values()) - 1) < 2e-3  # rounded to 3 decimals
 
 
 def test_identities_and_lengths_follow_the_population(dataset):

@@ -56,6 +56,14 @@ def test_a_bad_rig_file_is_named_in_the_message(tmp_path, capsys):
     assert str(rig) in err and "cameras" in err
     assert main(["synth", "--out", str(tmp_path / "x"), "--rig", str(tmp_path / "missing.json")]) == 2
     assert "no such rig file" in capsys.readouterr().err
+    in_air = tmp_path / "in_air.json"
+    assert main(["synth", "--out", str(tmp_path / "kp"), "--keypoints-only"]) == 0
+    data = json.loads((tmp_path / "kp" / "rig.json").read_text())
+    data.pop("port")
+    in_air.write_text(json.dumps(data))
+    assert main(["synth", "--out", str(tmp_path / "x"), "--rig", str(in_air)]) == 2
+    err = capsys.readouterr().err
+    assert str(in_air) in err and "no glass port" in err
 
 
 def test_an_unwritable_output_folder_is_reported(tmp_path, capsys):

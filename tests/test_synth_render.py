@@ -5,7 +5,7 @@ import pytest
 
 from fishnb.keypoints import KEYPOINTS
 from fishnb.synth import fish as fish_model
-from fishnb.synth import render, swim, truth
+from fishnb.synth import render, sensor, sprites, swim, truth
 from fishnb.synth.batch import backproject_rays, project_both
 from fishnb.synth.keypoints import fish_keypoints
 from fishnb.synth.population import GrowthModel, draw_population, von_bertalanffy
@@ -77,16 +77,17 @@ def test_plane_coordinates_interpolated_from_the_ray_grid_match_exact_rays(rig, 
 
     view = render.make_view(rig, "left")
     wall_t, wall_texel, _ = render._plane_hits(tank, view)[0]
-    half = view.half_size
+    half = (SIZE[0] // 2, SIZE[1] // 2)
     interpolated = cv2.resize(wall_texel.astype(np.float32), half, interpolation=cv2.INTER_LINEAR)
     rng = np.random.default_rng(0)
     x = rng.integers(4, half[0] - 4, 200)
     y = rng.integers(4, half[1] - 4, 200)
+    # Half-resolution pixel x is centred on full-resolution u = 2 x + 0.5.
     origin, direction, ok = backproject_rays(view.camera, view.port, np.stack([2 * x + 0.5, 2 * y + 0.5], 1))
     o, d = tank.frame.from_world(origin), direction @ tank.frame.R_world_tank
     t = (tank.back_mm - o[:, 2]) / d[:, 2]
     hit = o + t[:, None] * d
-    exact = (hit[:, :2] - tank.texture_offset_mm[0]) / tank.texel_mm
+    exact = (hit[:, :2] - tank.texture_offset_mm[0]) @ tank.texture_axes[0].T / tank.texel_mm
     error_mm = np.linalg.norm(interpolated[y, x] - exact, axis=1) * tank.texel_mm
     assert ok.all() and error_mm.max() < 0.05 * tank.texel_mm + 0.02
 
@@ -97,9 +98,9 @@ def _lone_fish_image(rig, tank, pose, velocity=(0.0, 0.0, 0.0)):
     w, h = view.size
     look = fish_model.random_look(np.random.default_rng(1), pose.length_mm)
     look = look._replace(caudal_alpha=np.array([0.5]), body_alpha=np.array([1.0]))
-    frame = render.FishFrame(pose, look, np.asarray(velocity, float)[None])
+    frame = sprites.FishFrame(pose, look, np.asarray(velocity, float)[None])
     tank = tank._replace(optics=tank.optics._replace(focus_depth_mm=float(tank.frame.from_world(pose.mouth)[0, 2]), exposure_ms=10.0))
-    mesh, kp, kp_end = render.fish_points(frame, view.centre_world, tank.optics.exposure_ms / 1000)
+    mesh, kp, kp_end = sprites.fish_points(frame, view.centre_world, tank.optics.exposure_ms / 1000)
     points = np.concatenate([mesh.vertices[0], kp[0], kp_end[0]])
     uv, _, ok, _ = project_both(rig, points)
     nv = mesh.vertices.shape[1]
@@ -107,7 +108,7 @@ def _lone_fish_image(rig, tank, pose, velocity=(0.0, 0.0, 0.0)):
     image = static.image.copy()
     ids = np.full((h, w), -1, np.int16)
     water = backproject_rays(view.camera, view.port, uv[:nv].mean(axis=0, keepdims=True))[1]
-    layers = render.render_fish(image, static, ids, view, tank, frame, mesh, uv[None, :nv], ok[None, :nv], uv[None, nv : nv + 5], uv[None, nv + 5 :], water)
+    layers = sprites.render_fish(image, static, ids, view, tank, frame, mesh, uv[None, :nv], ok[None, :nv], uv[None, nv : nv + 5], uv[None, nv + 5 :], water)
     return image, layers[0], uv[nv : nv + 5], ids
 
 
@@ -154,10 +155,10 @@ def test_defocus_vanishes_at_the_focus_and_grows_away_from_it(rig, tank):
 def test_sensor_noise_has_the_signal_dependent_sd(rig, tank):
     view = render.make_view(rig, "left")
     optics = tank.optics._replace(psf_sigma_px=0.0, noise_gain=0.2, noise_floor=4.0)
-    noise = render.NoiseBank(3, view.size)
+    noise = sensor.NoiseBank(3, view.size)
     for level in (40, 160):
         flat = np.full((view.size[1], view.size[0], 3), level, np.uint8)
-        out = render.finish(flat, view, optics, np.random.default_rng(level), noise).astype(float)
+        out = sensor.finish(flat, view, optics, np.random.default_rng(level), noise).astype(float)
         assert out.mean() == pytest.approx(level, abs=0.5)
         assert out.std() == pytest.approx(np.sqrt(0.2 * level + 4.0), rel=0.1)
 
@@ -166,7 +167,7 @@ def test_swimmers_stay_in_the_water_and_move_smoothly(rig, tank):
     view = render.make_view(rig, "left")
     rng = np.random.default_rng(4)
     lengths = rng.uniform(15, 80, 30)
-    state = swim.place(rng, tank, view, np.arange(30), lengths, np.ones(30))
+    state = swim.place(rng, tank, [view], np.arange(30), lengths, np.ones(30))
     assert len(state.fish) >= 20
     for _ in range(40):
         before = state.centre

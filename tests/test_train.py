@@ -76,6 +76,18 @@ def test_stage2_learns_a_quality_that_the_features_show():
             torch.testing.assert_close(value, frozen[key])
 
 
+def test_letterbox_image_matches_ultralytics(rng):
+    from ultralytics.data import augment
+
+    from fishnb.detect import Letterbox
+
+    for size in [(2448, 2048), (611, 999), (1200, 701)]:
+        image = rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
+        theirs = augment.LetterBox((1024, 1024), auto=False, scaleup=True, center=True)(image=image)
+        ours = Letterbox.fit(size, (1024, 1024)).apply(image)
+        np.testing.assert_array_equal(ours, theirs)
+
+
 def test_evaluation_metrics_on_known_cases():
     from fishnb.train.dataset import LabelledImage
     from fishnb.train.evaluate import greedy_correct, keypoint_similarity
@@ -99,7 +111,7 @@ def smoke_run(tmp_path_factory):
     toy_dataset(root / "held_out", rng, pairs=2)
     argv = ["--data", "toy", "--eval", "held_out", "--out", "run", "--imgsz", str(IMGSZ), "--crop", "160",
             "--epochs", "1", "--batch", "4", "--val-fraction", "0.25", "--quality-epochs", "1", "--quality-batch", "4",
-            "--set", "warmup_epochs=0", "--model-out", "published/toy.onnx"]
+            "--set", "warmup_epochs=0", "--quality-data", "held_out", "--model-out", "published/toy.onnx"]
     cwd = os.getcwd()
     os.chdir(root)
     try:
@@ -130,6 +142,7 @@ def test_smoke_run_summary(smoke_run):
     assert summary["train_datasets"][0]["images"] == 8 and summary["crops"]["val"] == 2
     assert summary["command"].startswith("python -m fishnb.train --data toy")
     assert summary["stage1"]["settings"]["warmup_epochs"] == 0
+    assert summary["stage2"]["datasets"] == ["held_out"] and summary["stage2"]["images"] == 4
     metrics = summary["evaluation"]["toy"]
     assert metrics["images"] == 4 and metrics["fish"] == 12
     for key in ("pose_map50", "pose_map50_95", "recall50_high_medium", "quality_confusion_per_predicted"):
@@ -165,3 +178,20 @@ def test_onnx_detections_are_ultralytics_predictions(smoke_run):
             matched += 1
             np.testing.assert_allclose(row["score"], float(theirs.boxes.conf[j]), atol=1e-3)
     assert matched == 10
+
+
+def test_stage1_can_start_from_an_earlier_checkpoint(smoke_run, tmp_path):
+    """``--init``: a new schedule from trained weights (the shipped model was trained so, in two runs)."""
+    from ultralytics import YOLO
+
+    from fishnb.train.stage1 import train_stage1
+
+    run, _, _ = smoke_run
+    init = run / "stage1" / "weights" / "best.pt"
+    key = "model.0.conv.weight"
+    before = YOLO(init).model.state_dict()[key].flatten().float()
+    best, seconds = train_stage1(run / "crops" / "dataset.yaml", tmp_path, imgsz=160, epochs=1, batch=4, init=init, warmup_epochs=0)
+    after = YOLO(best).model.state_dict()[key].flatten().float()
+    assert best.is_file() and seconds > 0
+    # One tiny epoch moves the first convolution a little: it starts from the checkpoint, not from a new init.
+    assert torch.corrcoef(torch.stack([before, after]))[0, 1] > 0.95

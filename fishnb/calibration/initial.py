@@ -8,9 +8,10 @@
    their paraxial true depth along the normal and a rigid board is fitted
    to them (Kabsch): a starting pose that is right to a few per cent.
 3. Refraction-aware PnP (:func:`fishnb.calibration.refractive.fit_board_poses`)
-   fits every board exactly for each candidate distance on a log-spaced
-   grid, all candidates and boards in one batched solve; the candidate with
-   the smallest total cost starts the joint refinement.  Paraxially the
+   fits up to eight boards of varied depth exactly for each candidate
+   distance on a log-spaced grid, all candidates and boards in one batched
+   solve; the candidate with the smallest total cost is the start, where
+   every board is fitted again to start the joint refinement.  Paraxially the
    distance is not observable at all (a shift of the port is a shift of
    every board); the grid search reads it from the non-paraxial bending of
    the board's rows at the image borders, which is what makes the joint fit
@@ -30,7 +31,8 @@ import numpy as np
 from fishnb.calibration import refractive
 from fishnb.rig import StereoRig
 
-N_CANDIDATES = 16
+N_CANDIDATES = 12
+SEARCH_VIEWS = 8
 
 
 def rigid_fit(p_board: np.ndarray, p_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,22 +85,43 @@ def distance_candidates(rig_air: StereoRig, apparent: np.ndarray, normal, thickn
     return np.geomspace(lowest, highest, n)
 
 
-def search_distance(options, model, rig_air, views, apparent, candidates) -> tuple[float, np.ndarray, np.ndarray]:
-    """Best candidate distance, its board poses ``(v, 6)``, and the total cost of every candidate."""
+def search_views(apparent: np.ndarray, normal, n: int = SEARCH_VIEWS) -> np.ndarray:
+    """Indices of at most ``n`` views spread evenly over the apparent board depths."""
+    depth = np.nanmean(apparent @ np.asarray(normal, float), axis=(1, 2))
+    order = np.argsort(depth)
+    return order[np.unique(np.round(np.linspace(0, len(order) - 1, min(n, len(order)))).astype(int))]
+
+
+def search_distance(options, model, rig_air, uv_px, seen, apparent, candidates) -> tuple[float, np.ndarray]:
+    """The candidate distance with the smallest total refraction-aware PnP cost, and every candidate's cost.
+
+    Only :func:`search_views` take part: the search needs depth variety,
+    not every board, and a fixed batch of ``SEARCH_VIEWS`` compiles once.
+    """
+    subset = search_views(apparent, model.normal0)
     board_points = np.asarray(model.board_points)
     indices = [float(model.thickness), float(model.n_air), float(model.n_glass), float(model.n_water)]
+    views = refractive.pad_views(uv_px[subset], seen[subset], np.zeros((len(subset), 6)), total=SEARCH_VIEWS)
     starts, shared = [], []
     for d in candidates:
-        poses = paraxial_poses(rig_air, apparent, board_points, model.normal0, d, *indices)
-        starts.append(refractive.pad_poses(poses, views.real.shape[0]))
+        poses = paraxial_poses(rig_air, apparent[subset], board_points, model.normal0, d, *indices)
+        starts.append(refractive.pad_poses(poses, SEARCH_VIEWS))
         shared.append(refractive.pack(options, rig_air.left, rig_air.right, d))
     # Plain least squares: the search starts from the paraxial poses, where a
     # robust loss would only slow the Gauss-Newton steps down.
     linear = dataclasses.replace(options, loss="linear")
     fit = jax.vmap(lambda s, p: refractive.fit_board_poses(linear, model, s, p, views))
-    poses, costs = fit(jnp.asarray(np.array(shared)), jnp.asarray(np.array(starts)))
-    real = np.asarray(views.real)
-    total = np.asarray(costs)[:, real].sum(axis=1)
+    _, costs = fit(jnp.asarray(np.array(shared)), jnp.asarray(np.array(starts)))
+    total = np.asarray(costs)[:, np.asarray(views.real)].sum(axis=1)
     total = np.where(np.isfinite(total), total, np.inf)
-    best = int(np.argmin(total))
-    return float(candidates[best]), np.asarray(poses[best]), total
+    return float(candidates[int(np.argmin(total))]), total
+
+
+def start_poses(options, model, rig_air, uv_px, seen, apparent, distance_mm) -> tuple[refractive.Views, np.ndarray]:
+    """Padded views and every board's refraction-aware PnP pose for a glass distance (the normal is ``normal0``)."""
+    indices = [float(model.thickness), float(model.n_air), float(model.n_glass), float(model.n_water)]
+    poses = paraxial_poses(rig_air, apparent, np.asarray(model.board_points), model.normal0, distance_mm, *indices)
+    views = refractive.pad_views(uv_px, seen, poses)
+    shared = jnp.asarray(refractive.pack(options, rig_air.left, rig_air.right, distance_mm))
+    poses = np.asarray(refractive.fit_board_poses(dataclasses.replace(options, loss="linear"), model, shared, views.anchor, views)[0])
+    return views._replace(anchor=jnp.asarray(poses)), poses

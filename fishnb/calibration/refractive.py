@@ -102,10 +102,10 @@ def pad_poses(poses: np.ndarray, total: int) -> np.ndarray:
     return np.concatenate([poses, np.tile(poses[:1], (total - len(poses), 1))])
 
 
-def pad_views(uv_px: np.ndarray, seen: np.ndarray, poses: np.ndarray) -> Views:
-    """Views ``(v, 2, k, 2)`` padded to :func:`padded_length`; padding is pinned at ``poses[0]``."""
+def pad_views(uv_px: np.ndarray, seen: np.ndarray, poses: np.ndarray, total: int | None = None) -> Views:
+    """Views ``(v, 2, k, 2)`` padded to ``total`` (default :func:`padded_length`); padding is pinned at ``poses[0]``."""
     n = uv_px.shape[0]
-    extra = padded_length(n) - n
+    extra = (padded_length(n) if total is None else total) - n
     pad = lambda a, value: np.concatenate([a, np.full((extra, *a.shape[1:]), value, a.dtype)])
     uv = np.where(seen[:, :, None, None], uv_px, 0.0)
     return Views(
@@ -114,19 +114,24 @@ def pad_views(uv_px: np.ndarray, seen: np.ndarray, poses: np.ndarray) -> Views:
     )
 
 
-def _camera(template: Camera, intrinsics, R, t) -> Camera:
+def _camera(template: Camera, intrinsics, R, t, n_dist: int) -> Camera:
     if intrinsics is None:
-        return Camera(template.K, template.dist, R, t, template.size, template.n_dist)
+        return Camera(template.K, template.dist, R, t, template.size, n_dist)
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
     K = jnp.array([[fx, template.K[0, 1], cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    return Camera(K, template.dist.at[:5].set(intrinsics[4:9]), R, t, template.size, max(template.n_dist, 5))
+    return Camera(K, template.dist.at[:5].set(intrinsics[4:9]), R, t, template.size, max(n_dist, 5))
 
 
 def unpack(options: Options, model: Model, shared: Float[Array, "s"]) -> tuple[Camera, Camera, FlatPort]:
-    """Left camera, right camera and port of a shared-parameter vector."""
+    """Left camera, right camera and port of a shared-parameter vector.
+
+    Both cameras get the longer of the two distortion lengths (the extra
+    coefficients are zero), so that they stack into one batched projection.
+    """
     free = options.free_intrinsics
-    left = _camera(model.left, shared[9:18] if free else None, jnp.eye(3), jnp.zeros(3))
-    right = _camera(model.right, shared[18:27] if free else None, rotvec_to_matrix(shared[3:6]), shared[6:9])
+    n_dist = max(model.left.n_dist, model.right.n_dist)
+    left = _camera(model.left, shared[9:18] if free else None, jnp.eye(3), jnp.zeros(3), n_dist)
+    right = _camera(model.right, shared[18:27] if free else None, rotvec_to_matrix(shared[3:6]), shared[6:9], n_dist)
     normal = perturb_unit(model.normal0, shared[:2])
     port = FlatPort(normal, shared[2], model.thickness, model.n_air, model.n_glass, model.n_water)
     return left, right, port

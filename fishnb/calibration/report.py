@@ -84,6 +84,11 @@ def warnings_for(depths_mm: np.ndarray, rms: np.ndarray, distance_std_mm: float,
             "near the image borders where refraction bends the rows most"
         )
     median = np.nanmedian(rms)
+    if median > 1.0:
+        warnings.append(
+            f"the water views fit badly overall (median {median:.2f} px RMS): are water/left and water/right swapped, "
+            "or the glass thickness or refractive indices wrong?"
+        )
     for (left, right), view in zip(names, rms):
         worst = np.nanmax(view)
         if worst > max(OUTLIER_VIEW_FACTOR * median, 1.0):

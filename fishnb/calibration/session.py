@@ -79,19 +79,13 @@ def calibrate_water(
     )
     with timer.stage("initial guess"):
         apparent = initial.apparent_corners(rig_air, board_points, uv_px, seen)
-        indices = (thickness_mm, n_air, n_glass, n_water)
         if distance_guess_mm is None:
             candidates = initial.distance_candidates(rig_air, apparent, model.normal0, thickness_mm)
-            views = refractive.pad_views(uv_px, seen, np.zeros((len(uv_px), 6)))
-            distance0, poses0, costs = initial.search_distance(options, model, rig_air, views, apparent, candidates)
+            distance0, costs = initial.search_distance(options, model, rig_air, uv_px, seen, apparent, candidates)
             search = {"candidates_mm": candidates.tolist(), "cost": costs.tolist()}
         else:
             distance0, search = float(distance_guess_mm), None
-            poses = initial.paraxial_poses(rig_air, apparent, board_points, model.normal0, distance0, *indices)
-            views = refractive.pad_views(uv_px, seen, poses)
-            shared = jnp.asarray(refractive.pack(options, rig_air.left, rig_air.right, distance0))
-            poses0 = np.asarray(refractive.fit_board_poses(refractive.Options(loss="linear"), model, shared, views.anchor, views)[0])
-        views = views._replace(anchor=jnp.asarray(poses0))
+        views, poses0 = initial.start_poses(options, model, rig_air, uv_px, seen, apparent, distance0)
         shared0 = jnp.asarray(refractive.pack(options, rig_air.left, rig_air.right, distance0))
         errors_before = np.asarray(refractive.all_corner_errors(options, model, shared0, jnp.asarray(poses0), views))
     with timer.stage("joint refinement"):
@@ -122,11 +116,7 @@ def calibrate_water(
         "free_intrinsics": options.free_intrinsics,
         "glass": {"thickness_mm": thickness_mm, "n_air": n_air, "n_glass": n_glass, "n_water": n_water},
         "initial": {"distance_mm": distance0, "guess_mm": distance_guess_mm, "search": search},
-        "rms_px": {
-            "left": float(np.sqrt(np.nanmean(rms_after[:, 0] ** 2))),
-            "right": float(np.sqrt(np.nanmean(rms_after[:, 1] ** 2))),
-            "before_refinement": float(np.sqrt(np.nanmean(rms_before**2))),
-        },
+        "rms_px": {"left": _rms(rms_after[:, 0]), "right": _rms(rms_after[:, 1]), "before_refinement": _rms(rms_before)},
         "sigma_px": float(np.sqrt(sigma2)),
         "degrees_of_freedom": dof,
         "views": [
@@ -139,6 +129,12 @@ def calibrate_water(
         "warnings": warnings,
     }
     return WaterCalibration(rig, out, covariance, rms_before, rms_after, (errors_before[real], errors_after[real]))
+
+
+def _rms(per_view_px: np.ndarray) -> float | None:
+    """RMS over the views a camera saw (None when it saw none)."""
+    seen = per_view_px[np.isfinite(per_view_px)]
+    return float(np.sqrt(np.mean(seen**2))) if seen.size else None
 
 
 def _value(x) -> float | None:
@@ -246,6 +242,10 @@ def calibrate_folder(
     return FolderCalibration(rig, air, water, detections)
 
 
+def _px(value) -> str:
+    return "-" if value is None else f"{value:.3f} px"
+
+
 def summary(report: dict) -> str:
     """A readable account of a calibration report (what ``fishnb calibrate`` prints)."""
     u = report["uncertainty"]
@@ -258,8 +258,8 @@ def summary(report: dict) -> str:
     if air:
         lines.append(f"in air: RMS left {air['left']:.3f} px, right {air['right']:.3f} px, stereo {air['stereo']:.3f} px")
     lines += [
-        f"through the glass: {n_views} views, RMS left {rms['left']:.3f} px, right {rms['right']:.3f} px "
-        f"(before refinement {rms['before_refinement']:.3f} px)",
+        f"through the glass: {n_views} views, RMS left {_px(rms['left'])}, right {_px(rms['right'])} "
+        f"(before refinement {_px(rms['before_refinement'])})",
         f"glass distance {report['port']['distance_mm']:.3f} ± {u['distance_std_mm']:.3f} mm, "
         f"normal ({', '.join(f'{c:.5f}' for c in report['port']['normal'])}) ± {u['normal_std_deg']:.4f} deg",
         f"baseline {report['baseline_mm']:.2f} mm, right camera rotation ± {u['right_rotation_std_deg']:.4f} deg",

@@ -72,25 +72,28 @@ def match_labelled(detections: pd.DataFrame, boxes_px: np.ndarray, quality: np.n
     return pd.DataFrame(rows)
 
 
-def match_dataset(detections: pd.DataFrame, root: str | Path, sides=("left", "right"), threshold: float = 0.5) -> pd.DataFrame:
-    """:func:`match_labelled` for every image of a fishnb dataset folder that appears in ``detections``.
+def match_dataset(detections: pd.DataFrame, root: str | Path, images=None, sides=("left", "right"), threshold: float = 0.5) -> pd.DataFrame:
+    """:func:`match_labelled` for the images of a fishnb dataset folder that were run through the detector.
 
-    ``detections["image"]`` must hold the image paths (as :func:`fishnb.detect.detect` writes them).
-    Keypoint errors count only keypoints labelled visible.
+    ``images``: the image paths given to :func:`fishnb.detect.detect` (default:
+    those in ``detections["image"]``, which misses images without any
+    detection).  Keypoint errors count only keypoints labelled visible.
     """
     from fishnb.synth.labels import read_labels
 
     root, tables = Path(root), []
     by_image = {Path(name).resolve(): group for name, group in detections.groupby("image")}
+    ran = {Path(p).resolve() for p in images} if images is not None else set(by_image)
     for side in sides:
-        images = [p for p in sorted((root / "images" / side).glob("*")) if p.resolve() in by_image]
-        size = _image_size(images[0]) if images else None  # one camera per side
-        for image in images:
+        paths = [p for p in sorted((root / "images" / side).glob("*")) if p.resolve() in ran]
+        size = _image_size(paths[0]) if paths else None  # one camera per side
+        for image in paths:
             labels = read_labels(root / "labels" / side / f"{image.stem}.txt", size)
             keypoints = np.where((labels["state"] == 2)[..., None], labels["uv"], np.nan)
-            table = match_labelled(by_image[image.resolve()], labels["box"], labels["quality"], keypoints, threshold)
+            found = by_image.get(image.resolve(), detections.iloc[:0])
+            table = match_labelled(found, labels["box"], labels["quality"], keypoints, threshold)
             tables.append(table.assign(image=str(image), side=side))
-    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=["truth", "quality_true", "matched"])
 
 
 def _image_size(path: Path) -> tuple[int, int]:

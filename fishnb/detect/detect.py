@@ -48,7 +48,7 @@ def _as_bgr(image, name: str) -> np.ndarray:
         image = np.repeat(image[..., None], 3, axis=2)
     if image.ndim != 3 or image.shape[2] not in (3, 4) or image.dtype != np.uint8:
         raise FishnbInputError(f"{name}: expected an (h, w, 3) uint8 image, got shape {image.shape} dtype {image.dtype}")
-    return image[..., :3]
+    return np.ascontiguousarray(image[..., :3])
 
 
 def detect_arrays(

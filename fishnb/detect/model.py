@@ -59,8 +59,11 @@ class DetectorModel:
 
 
 def default_providers() -> list[str]:
-    """Every installed onnxruntime execution provider, accelerators first, the CPU always last."""
-    preferred = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "ROCMExecutionProvider", "CoreMLExecutionProvider")
+    """The installed GPU execution providers of onnxruntime (CUDA, ROCm, CoreML, DirectML), then the CPU.
+
+    TensorRT is left out: it compiles an engine on first use (minutes); pass it explicitly to use it.
+    """
+    preferred = ("CUDAExecutionProvider", "ROCMExecutionProvider", "CoreMLExecutionProvider", "DmlExecutionProvider")
     available = ort.get_available_providers()
     return [p for p in preferred if p in available] + ["CPUExecutionProvider"]
 

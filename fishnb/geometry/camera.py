@@ -114,6 +114,8 @@ def fold_radius(dist: Float[Array, "14"], r_max: float = 5.0, n_samples: int = 2
     treats them as not visible.  Returns ``r_max`` (about 79 degrees) when
     there is no fold before it.
     """
+    # A validity threshold, not a quantity to differentiate: no tangents flow through it.
+    dist = jax.lax.stop_gradient(dist)
     k1, k2, k3, k4, k5, k6 = dist[0], dist[1], dist[4], dist[5], dist[6], dist[7]
     r = jnp.linspace(0.0, r_max, n_samples)
     r2 = r * r

@@ -10,6 +10,7 @@ interquartile range (and the standard error of its logarithm, for ratios).  The 
 growth fit; the resampled medians feed the fit's bootstrap.
 """
 
+import zlib
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -85,13 +86,13 @@ def summarise_sessions(tracks: pd.DataFrame, options: SessionOptions = SessionOp
     Columns: ``group, session, day, n_measurements, n_tracks, n_linked`` (tracks
     of more than one measurement), the statistics of :func:`summarise_lengths`,
     and ``in_fit`` (at least ``min_tracks`` tracks).  Each session draws its own
-    random stream from ``(seed, day)``, so results do not depend on which other
+    random stream from ``(seed, group, day)``, so results do not depend on which other
     sessions are present.
     """
     rows, medians = [], []
     for (group, session), part in tracks.groupby(["group", "session"], sort=False):
         day = float(part["day"].iloc[0])
-        rng = np.random.default_rng([options.seed, int(round(day * 1440))])
+        rng = np.random.default_rng([options.seed, zlib.crc32(str(group).encode()), int(round(day * 1440))])
         summary, boot = summarise_lengths(part["length_mm"].to_numpy(), rng, options)
         counts = {"n_measurements": int(part["n_measurements"].sum()), "n_linked": int((part["n_measurements"] > 1).sum())}
         rows.append({"group": group, "session": session, "day": day, **counts, **summary})

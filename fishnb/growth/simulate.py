@@ -49,8 +49,8 @@ class MeasurementSimulation:
     miss_rate: float = 0.2
     length_sd_mm: float = 2.0
     outlier_rate: float = 0.04
-    speed_mm_s: float = 15.0
-    turn_sd_deg: float = 12.0
+    speed_mm_s: float = 60.0  # about a body length per second, as the synthetic aquarium's swimmers
+    turn_sd_deg: float = 12.0  # per frame
     tank_min_mm: tuple = (-160.0, -110.0, 230.0)
     tank_max_mm: tuple = (160.0, 110.0, 520.0)
 

@@ -12,7 +12,9 @@ Reading adds ``source`` (file name), ``line`` (line in that file, header =
 1), ``group``, ``day`` (days since the earliest session of all the tables
 read together), ``clip`` (clips of consecutive frames; derived from
 ``frame`` when absent: a pair whose frame number does not increase starts a
-new clip) and ``measured``.
+new clip) and ``measured`` (a positive length, status ``measured`` or no
+status column, and a session date: rows without a session, which
+``fishnb measure`` writes for single pairs, cannot be placed in time).
 """
 
 from dataclasses import asdict, dataclass

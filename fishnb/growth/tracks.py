@@ -30,10 +30,16 @@ TRACK_KEYS = ["group", "session", "track"]
 
 @dataclass(frozen=True)
 class TrackOptions:
-    """Track linking: on/off and its limits (per frame)."""
+    """Track linking: on/off and its limits (per frame).
+
+    The defaults suit clips at about 4 frames per second, those of the
+    synthetic aquarium, whose fish cruise at about a body length per second
+    (median 17 mm, 90 % below 35 mm per frame) and turn ~12 degrees per
+    frame; scale ``max_step_mm`` and ``max_turn_deg`` with ``1 / fps``.
+    """
 
     link: bool = True
-    max_step_mm: float = 12.0
+    max_step_mm: float = 40.0
     max_turn_deg: float = 30.0
     max_gap_frames: int = 2
 
@@ -101,25 +107,28 @@ def link_tracks(table: pd.DataFrame, options: TrackOptions = TrackOptions()) -> 
     if "track" in table.columns and table["track"].astype(str).str.strip().ne("").all():
         table["track"] = table["track"].astype(str).str.strip()
         return table
-    labels = pd.Series(_single_labels(table), index=table.index)
+    several_files = table["source"].nunique() > 1
+    labels = _single_labels(table, several_files)
     centre, direction = body_geometry(table)
     linkable = np.isfinite(centre).all(1) & np.isfinite(direction).all(1)
     if options.link and "frame" in table.columns:
         linkable &= table["frame"].notna().to_numpy()
         positions = pd.Series(np.arange(len(table)), index=table.index)
-        for (session, clip), part in table[linkable].groupby(["session", "clip"], sort=False):
-            for group, rows in part.groupby("group", sort=False):
-                at = positions[rows.index].to_numpy()
-                number = link_clip(rows["frame"].to_numpy(int), centre[at], direction[at], options)
-                labels[rows.index] = [f"c{clip}-t{n:04d}" for n in number]
+        for (source, _, _, clip), rows in table[linkable].groupby(["source", "group", "session", "clip"], sort=False):
+            at = positions[rows.index].to_numpy()
+            number = link_clip(rows["frame"].to_numpy(int), centre[at], direction[at], options)
+            prefix = f"{source}:" if several_files else ""
+            labels[rows.index] = [f"{prefix}c{clip}-t{n:04d}" for n in number]
     table["track"] = labels
     return table
 
 
-def _single_labels(table: pd.DataFrame) -> list[str]:
-    if "fish" in table.columns:
-        return [f"fish-{f}" for f in table["fish"].astype(str).str.strip()]
-    return [f"row-{s}-{line}" for s, line in zip(table["source"], table["line"])]
+def _single_labels(table: pd.DataFrame, several_files: bool) -> pd.Series:
+    """``fish-ID`` where a fish id is given, else ``row-LINE``; prefixed by the file when there are several."""
+    fish = table["fish"].astype(str).str.strip() if "fish" in table.columns else pd.Series("", index=table.index)
+    named = fish.ne("") & fish.ne("nan")
+    labels = ("fish-" + fish).where(named, "row-" + table["line"].astype(str))
+    return (table["source"] + ":" + labels) if several_files else labels
 
 
 def track_lengths(table: pd.DataFrame) -> pd.DataFrame:

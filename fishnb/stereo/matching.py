@@ -16,7 +16,6 @@ remaining pair until no finite cost is left.
 from typing import NamedTuple
 
 import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
 
 from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve, epipolar_curve

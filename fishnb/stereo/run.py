@@ -25,12 +25,13 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
 @dataclass(frozen=True)
 class StereoPair:
-    """One pair's image files and where it sits in time (session date, frame, seconds)."""
+    """One pair's image files and where it sits in time (session date, clip, frame within the clip, seconds)."""
 
     name: str
     left: Path
     right: Path
     session: str = ""
+    clip: float = np.nan
     frame: float = np.nan
     time_s: float = np.nan
 
@@ -59,7 +60,7 @@ def find_pairs(folder: str | Path) -> list[StereoPair]:
     pairs = []
     for name in left:
         info = meta.get(name, {})
-        pairs.append(StereoPair(name, left[name], right[name], info.get("session", ""), info.get("frame", np.nan), info.get("time_s", np.nan)))
+        pairs.append(StereoPair(name, left[name], right[name], info.get("session", ""), info.get("clip", np.nan), info.get("frame", np.nan), info.get("time_s", np.nan)))
     return pairs
 
 
@@ -128,9 +129,8 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
             with timer.stage("refine"):
                 gray = (to_gray(image_left), to_gray(image_right))
         table = measure_pair(rig, left, right, *gray, config=config, timer=timer, pair=pair.name)
-        table.insert(1, "session", pair.session)
-        table.insert(2, "frame", pair.frame)
-        table.insert(3, "time_s", pair.time_s)
+        for position, column in enumerate(("session", "clip", "frame", "time_s"), start=1):
+            table.insert(position, column, getattr(pair, column))
         if out is not None:
             with timer.stage("write"):
                 out.parent.mkdir(parents=True, exist_ok=True)

@@ -55,23 +55,6 @@ class ShotStyle:
 WATER_STYLE = ShotStyle(contrast=0.8)
 
 
-def downscaled(rig: StereoRig, factor: float) -> StereoRig:
-    """The same rig with sensors ``factor`` times as many pixels across (``factor < 1`` for fast tests).
-
-    Pixel centres follow OpenCV's convention, ``u' = (u + 1/2) · factor − 1/2``,
-    so the field of view and every 3D quantity stay the same.
-    """
-
-    def scaled(camera: Camera) -> Camera:
-        scale = jnp.diag(jnp.array([factor, factor, 1.0]))
-        K = scale @ camera.K
-        K = K.at[:2, 2].add(0.5 * factor - 0.5)
-        size = (round(camera.size[0] * factor), round(camera.size[1] * factor))
-        return Camera(K, camera.dist, camera.R_cam_world, camera.t_cam_world, size, camera.n_dist)
-
-    return StereoRig(scaled(rig.left), scaled(rig.right), rig.port_left, rig.port_right, rig.extra)
-
-
 def pixel_rays(camera: Camera, port: FlatPort | None) -> tuple[np.ndarray, np.ndarray]:
     """Rays of every pixel centre, ``(H, W, 3)`` origins and directions (float32; NaN where none).
 
@@ -283,7 +266,6 @@ def write_calibration_folder(
             folder.mkdir(parents=True, exist_ok=True)
             for i, (R, t) in enumerate(zip(poses.R_world_board, poses.t_world_board)):
                 cv2.imwrite(str(folder / f"{i:02d}.png"), render_board(rays, board, R, t, style, rng))
-            del rays
     truth = {
         "rig": rig_to_dict(rig),
         "board": {"cols": board.cols, "rows": board.rows, "square_mm": board.square_mm},

@@ -11,6 +11,7 @@ next pair renders.
 """
 
 import json
+import os
 import queue
 import shutil
 import threading
@@ -25,12 +26,12 @@ from fishnb import __version__
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.rig import StereoRig, save_rig
-from fishnb.synth import labels, quality, render, swim
-from fishnb.synth.fish import FishLook, chord_length, random_height, random_look
+from fishnb.synth import labels, quality, render, sensor, swim
+from fishnb.synth.fish import FishLook, random_height, random_look
 from fishnb.synth.pair import SIDES, Clip, make_clip, render_pair
 from fishnb.synth.population import GrowthModel, draw_population, population_table, session_dates, session_days, von_bertalanffy
 from fishnb.synth.rig import SENSOR_SIZE, random_rig, scaled_rig
-from fishnb.synth.tank import SCENES
+from fishnb.synth.tank import SCENE_TEXTURES, SCENES
 from fishnb.synth.textures import TextureBank
 from fishnb.timing import StageTimer
 
@@ -59,7 +60,7 @@ class SynthOptions:
     start_date: str = "2025-03-03"
     frames: int = 1  # consecutive frames per clip
     fps: float = 4.0
-    fish: tuple[int, int] = (20, 50)  # fish placed in view per clip (min, max)
+    fish: tuple[int, int] = (30, 70)  # fish placed in view of the cameras per clip (min, max); ~80 % end up labelled
     population: int = 0  # fish in the tank; 0 = max(60, 1.5 x fish max)
     image_format: str = "png"
     jpeg_quality: int = 92
@@ -252,7 +253,7 @@ class _ClipRenderer:
         self.rig = rig_from_dict(rig_json)
         self.views = {side: render.make_view(self.rig, side) for side in SIDES}
         self.bank = texture_bank(options.seed, self.rig.left.size[0])
-        self.noise = render.NoiseBank(options.seed, self.rig.left.size)
+        self.noise = sensor.NoiseBank(options.seed, self.rig.left.size)
         self.params = _image_params(options)
 
     def __call__(self, task: tuple[int, int, int]) -> tuple[list, dict]:
@@ -291,9 +292,15 @@ class _ClipRenderer:
 _WORKER: "_ClipRenderer | None" = None
 
 
-def _start_worker(*args) -> None:
+# Worker processes are the parallelism: each runs single-threaded OpenCV and XLA.
+_WORKER_ENV = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1", "OMP_NUM_THREADS": "1"}
+
+
+def _start_worker(out, options, rig_json, population, textures) -> None:
     global _WORKER
-    _WORKER = _ClipRenderer(*args, writer=None)
+    cv2.setNumThreads(1)
+    _WORKER = _ClipRenderer(out, options, rig_json, population, writer=None)
+    _WORKER.bank.adopt(textures)
 
 
 def _work(task):
@@ -310,8 +317,6 @@ def _clips(options: SynthOptions) -> list[tuple[int, int, int]]:
 
 def default_workers(options: SynthOptions) -> int:
     """Processes to render with: one for a few pairs (start-up dominates), else up to two per machine."""
-    import os
-
     return 1 if options.pairs < 8 else max(1, min(2, os.cpu_count() or 1))
 
 
@@ -352,7 +357,7 @@ def synthesize(
     save_rig(rig, out / "rig.json")
     (out / "dataset.yaml").write_text(labels.dataset_yaml(options.scene, options.seed))
     population = _Population(np.random.default_rng([options.seed, 1]), options)
-    population_table(population.table, population.days, population.dates).round(6).to_csv(out / "population.csv", index=False)
+    population_table(population.table, population.days, population.dates).round(9).to_csv(out / "population.csv", index=False)
     workers = workers or default_workers(options)
     setup = (out, options, rig_to_dict(rig), population)
     pairs_meta, truth_path, first = [], out / "truth.csv", True
@@ -361,9 +366,18 @@ def synthesize(
     try:
         if workers > 1:
             import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
 
-            pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_start_worker, initargs=setup)
-            results = pool.imap(_work, _clips(options))
+            # Textures are made once here and handed to every worker.
+            textures = texture_bank(options.seed, rig.left.size[0]).fill(SCENE_TEXTURES[options.scene]).textures()
+            saved = {key: os.environ.get(key) for key in _WORKER_ENV}
+            os.environ.update(_WORKER_ENV)
+            try:
+                pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(*setup, textures))
+                results = pool.map(_work, _clips(options))
+            finally:
+                for key, value in saved.items():
+                    os.environ.pop(key) if value is None else os.environ.__setitem__(key, value)
         else:
             writer = _Writer(_image_params(options))
             results = map(_ClipRenderer(*setup, writer=writer), _clips(options))
@@ -378,7 +392,7 @@ def synthesize(
     finally:
         bar.close()
         if pool is not None:
-            pool.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
         if writer is not None:
             with timer.stage("synth/write"):
                 writer.close()
@@ -398,7 +412,7 @@ def _place(rng, clip: Clip, population: _Population, session: int, options: Synt
     count = min(int(rng.integers(options.fish[0], options.fish[1] + 1)), len(population.ids))
     chosen = rng.choice(len(population.ids), count, replace=False)
     lengths = population.lengths(session)[chosen]
-    swimmers = swim.place(rng, clip.tank, clip.views["left"], chosen, lengths, population.height[chosen])
+    swimmers = swim.place(rng, clip.tank, list(clip.views.values()), chosen, lengths, population.height[chosen])
     return swimmers, population.look_of(swimmers.fish)
 
 

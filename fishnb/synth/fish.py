@@ -23,18 +23,20 @@ from fishnb.keypoints import KEYPOINTS
 from fishnb.synth.keypoints import BODY_FRACTIONS
 
 # Body profile of a ricefish, fractions of the total length (mouth -> caudal tip).
-PROFILE_S = np.array([0.0, 0.02, 0.06, 0.12, 0.22, 0.35, 0.45, 0.58, 0.70, 0.80, 0.84])
-PROFILE_UPPER = np.array([0.0, 0.018, 0.040, 0.056, 0.070, 0.078, 0.075, 0.062, 0.046, 0.035, 0.033])
-PROFILE_LOWER = np.array([0.0, 0.016, 0.038, 0.058, 0.078, 0.088, 0.086, 0.068, 0.047, 0.035, 0.033])
-PROFILE_WIDTH = np.array([0.0, 0.015, 0.033, 0.046, 0.053, 0.052, 0.046, 0.035, 0.024, 0.014, 0.010])
+# A flat-topped head with an upturned mouth, the deepest point before mid-body, a slender peduncle.
+PROFILE_S = np.array([0.0, 0.03, 0.08, 0.15, 0.25, 0.35, 0.45, 0.58, 0.70, 0.80, 0.84])
+PROFILE_UPPER = np.array([0.0, 0.019, 0.040, 0.054, 0.068, 0.076, 0.075, 0.062, 0.046, 0.035, 0.033])
+PROFILE_LOWER = np.array([0.0, 0.011, 0.034, 0.054, 0.076, 0.086, 0.086, 0.068, 0.047, 0.035, 0.033])
+PROFILE_WIDTH = np.array([0.0, 0.013, 0.030, 0.044, 0.052, 0.052, 0.046, 0.035, 0.024, 0.014, 0.010])
 BODY_END = 0.84  # the peduncle; the caudal fin spans BODY_END .. 1
 EYE_S, EYE_UP = BODY_FRACTIONS["eye"]
-EYE_RADIUS = 0.03
+EYE_RADIUS = 0.027  # ricefish have large eyes, about a third of the head's length across
+PUPIL = 0.65  # pupil radius / eye radius
 
 # Mesh resolution: stations along the body and vertices around each ring.
-N_STATIONS = 22
-N_AROUND = 12
-N_FIN = 5  # stations along each fin
+N_STATIONS = 30
+N_AROUND = 16
+N_FIN = 7  # stations along each fin
 N_EYE = 10  # vertices of an eye disc
 
 
@@ -239,7 +241,10 @@ def fish_mesh(pose: FishPose) -> FishMesh:
         c_f, _ = centreline(pose, s_f)
         up_h, low_h, _ = _profile(s_f, pose.height)
         base = (up_h if base_side > 0 else -low_h) * 0.92
-        extent = np.interp(s_f, [s0, s1], [e0, e1])[None, :] * base_side * np.ones((n, 1))
+        # A rounded outline: rays rise from the front, are longest before the middle, shorten to the back.
+        u = np.linspace(0.0, 1.0, N_FIN)
+        rounded = (e0 * (1 - u) + e1 * u) * (0.3 + 0.7 * np.sin(np.pi * (0.1 + 0.85 * u)) ** 0.5)
+        extent = rounded[None, :] * base_side * np.ones((n, 1))
         inner = c_f + L * base[..., None] * up
         outer = c_f + L * (base + extent)[..., None] * up
         fin = np.stack([inner, outer], axis=2)  # (n, N_FIN, 2, 3)
@@ -300,7 +305,7 @@ def random_look(rng: np.random.Generator, length_mm: np.ndarray) -> FishLook:
         dorsal=colours[:, 0],
         flank=colours[:, 1],
         belly=colours[:, 2],
-        stripe=rng.uniform(0.0, 0.6, n),
+        stripe=rng.uniform(0.2, 0.7, n),
         fin=np.clip(colours[:, 1] * rng.uniform(0.9, 1.5, (n, 1)), 0, 1),
         fin_margin=margins[rng.choice(len(margins), n, p=[0.4, 0.2, 0.15, 0.25])],
         fin_alpha=rng.uniform(0.2, 0.55, n),

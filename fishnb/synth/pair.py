@@ -5,7 +5,7 @@ from typing import NamedTuple
 import numpy as np
 
 from fishnb.rig import StereoRig
-from fishnb.synth import render, swim, truth
+from fishnb.synth import render, sensor, sprites, swim, truth
 from fishnb.synth.batch import backproject_rays, project_both
 from fishnb.synth.fish import FishLook
 from fishnb.synth.tank import Tank, random_tank
@@ -41,13 +41,13 @@ class PairResult(NamedTuple):
     velocity: np.ndarray  # (n, 3) mm/s
 
 
-def render_pair(clip: Clip, swimmers: swim.Swimmers, look: FishLook, rng: np.random.Generator, noise: render.NoiseBank) -> PairResult:
+def render_pair(clip: Clip, swimmers: swim.Swimmers, look: FishLook, rng: np.random.Generator, noise: sensor.NoiseBank) -> PairResult:
     """Render the swimmers (with their looks) into both images of the clip, and measure the truth."""
     tank, rig = clip.tank, clip.rig
     pose = swim.pose(swimmers, tank)
-    frame = render.FishFrame(pose, look, swim.velocity(swimmers, tank))
+    frame = sprites.FishFrame(pose, look, swim.velocity(swimmers, tank))
     viewer = 0.5 * (clip.views["left"].centre_world + clip.views["right"].centre_world)
-    mesh, kp, kp_end = render.fish_points(frame, viewer, tank.optics.exposure_ms / 1000.0)
+    mesh, kp, kp_end = sprites.fish_points(frame, viewer, tank.optics.exposure_ms / 1000.0)
     n, n_vertices = mesh.vertices.shape[:2]
     centres = mesh.vertices.mean(axis=1)
     points = np.concatenate([mesh.vertices.reshape(-1, 3), kp.reshape(-1, 3), kp_end.reshape(-1, 3), centres])
@@ -62,7 +62,7 @@ def render_pair(clip: Clip, swimmers: swim.Swimmers, look: FishLook, rng: np.ran
         water = backproject_rays(view.camera, view.port, uv_centre)[1]
         image = clip.statics[side].image.copy()
         fish_ids = np.full(image.shape[:2], -1, np.int16)
-        layers = render.render_fish(
+        layers = sprites.render_fish(
             image, clip.statics[side], fish_ids, view, tank, frame, mesh,
             uv_mesh.reshape(n, n_vertices, 2), ok_mesh, uv_kp.reshape(n, 5, 2), uv_end.reshape(n, 5, 2), water,
         )
@@ -70,5 +70,5 @@ def render_pair(clip: Clip, swimmers: swim.Swimmers, look: FishLook, rng: np.ran
             truth.measure(layers[i], uv_kp.reshape(n, 5, 2)[i], kp_depth[i], pose.forward[i], pose.up[i], image, fish_ids, clip.statics[side].depth)
             for i in range(n)
         ]
-        images[side] = render.finish(image, view, tank.optics, rng, noise)
+        images[side] = sensor.finish(image, view, tank.optics, rng, noise)
     return PairResult(images, truths, kp, pose, frame.velocity)

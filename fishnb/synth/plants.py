@@ -94,8 +94,8 @@ def _tilted(up_angle_max, rng):
     return np.array([np.sin(polar) * np.cos(azimuth), -np.cos(polar), np.sin(polar) * np.sin(azimuth)])
 
 
-def vallisneria(base, colour, surface_b, rng, polygons, albedos, sided):
-    for _ in range(rng.integers(5, 16)):
+def vallisneria(base, colour, surface_b, rng, polygons, albedos, sided, leaves=(5, 16)):
+    for _ in range(rng.integers(*leaves)):
         direction = _tilted(0.45, rng)
         length = min(rng.uniform(100, 380), 0.95 * (base[1] - surface_b))
         if length < 30:
@@ -166,7 +166,7 @@ def rock(centre, radii, colour, rng, polygons, albedos, sided, n_lat: int = 9, n
         for j in range(n_lon):
             j1 = (j + 1) % n_lon
             polygons.append(np.stack([grid[i, j], grid[i, j1], grid[i + 1, j1], grid[i + 1, j]]))
-            albedos.append(colour * rng.uniform(0.85, 1.15))
+            albedos.append(colour * rng.uniform(0.93, 1.07))
             sided.append(False)
 
 
@@ -201,21 +201,25 @@ def random_props(rng: np.random.Generator, tank, lateral_range) -> Props:
     """
     polygons, albedos, sided = [], [], []
     white = tank.scene == "wBG"
-    n_plants = rng.integers(2, 7) if white else rng.integers(5, 12)
+    n_plants = rng.integers(2, 7) if white else rng.integers(4, 10)
     for i in range(n_plants):
         # Now and then one plant stands close to the glass (large and out of focus).
         near = i == 0 and rng.uniform() < 0.25
         depth = rng.uniform(60, 160) if near else tank.back_mm - rng.uniform(10, 0.55 * tank.back_mm)
         a_min, a_max = lateral_range(depth)
-        a = rng.uniform(a_min - 30, a_max + 30)
-        base = np.array([a, tank.floor_b(depth) + 5, depth])
         colour = GREENS[rng.integers(len(GREENS))] * rng.uniform(0.7, 1.4)
-        form = vallisneria if near else rng.choice([vallisneria, stem_plant, rosette], p=[0.4, 0.35, 0.25])
+        if near:
+            # A few ribbons at one side of the view, as when a plant grows in a front corner.
+            side = a_min + (a_max - a_min) * (rng.uniform(0.0, 0.2) if rng.uniform() < 0.5 else rng.uniform(0.8, 1.0))
+            vallisneria(np.array([side, tank.floor_b(depth) + 5, depth]), colour, tank.surface_mm, rng, polygons, albedos, sided, leaves=(2, 6))
+            continue
+        base = np.array([rng.uniform(a_min - 30, a_max + 30), tank.floor_b(depth) + 5, depth])
+        form = rng.choice([vallisneria, stem_plant, rosette], p=[0.4, 0.35, 0.25])
         form(base, colour, tank.surface_mm, rng, polygons, albedos, sided)
     for _ in range(rng.integers(0, 3 if white else 5)):
-        depth = rng.uniform(150, tank.back_mm - 20)
+        depth = rng.uniform(220, tank.back_mm - 20)
         a_min, a_max = lateral_range(depth)
-        radii = rng.uniform(10, 45) * np.array([1, rng.uniform(0.4, 0.8), rng.uniform(0.6, 1.0)])
+        radii = rng.uniform(10, 35) * np.array([1, rng.uniform(0.4, 0.8), rng.uniform(0.6, 1.0)])
         centre = np.array([rng.uniform(a_min, a_max), tank.floor_b(depth) + 0.3 * radii[1], depth])
         grey = rng.uniform(0.05, 0.2) * np.array([1.0, rng.uniform(0.9, 1.0), rng.uniform(0.75, 1.0)])
         rock(centre, radii, grey, rng, polygons, albedos, sided)

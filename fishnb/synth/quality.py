@@ -26,10 +26,8 @@ visible keypoints, contrast at least ``CONTRAST_HIGH``, smear at most
 
 import numpy as np
 
-from fishnb.keypoints import QUALITY_CLASSES
-
-CONTRAST_LOW, CONTRAST_HIGH = 0.035, 0.09
-SMEAR_LOW, SMEAR_HIGH = 0.30, 0.07
+CONTRAST_LOW, CONTRAST_HIGH = 0.035, 0.07
+SMEAR_LOW, SMEAR_HIGH = 0.25, 0.05
 LENGTH_LOW_PX, LENGTH_HIGH_PX = 16.0, 40.0
 HIDDEN_LOW, HIDDEN_HIGH = 0.6, 0.1
 REFERENCE_WIDTH_PX = 2448
@@ -50,7 +48,3 @@ def quality_class(visible_count, contrast, blur_px, defocus_px, length_px, hidde
     low = (visible_count <= 2) | (contrast < CONTRAST_LOW) | (relative > SMEAR_LOW) | (length_px < LENGTH_LOW_PX) | (hidden > HIDDEN_LOW)
     high = (visible_count == 5) & (contrast >= CONTRAST_HIGH) & (relative <= SMEAR_HIGH) & (length_px >= LENGTH_HIGH_PX) & (hidden <= HIDDEN_HIGH)
     return np.where(low, 0, np.where(high, 2, 1))
-
-
-def quality_name(index) -> np.ndarray:
-    return np.asarray(QUALITY_CLASSES)[np.asarray(index)]

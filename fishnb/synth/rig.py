@@ -85,18 +85,24 @@ def random_rig(
 
 
 def scaled_rig(rig: StereoRig, size) -> StereoRig:
-    """The same rig with both sensors resampled to ``size = (width, height)`` (same field of view).
+    """The same rig with both sensors resampled to ``size = (width, height)``, or by a factor (same field of view).
 
     Pixel edges scale, so a principal point ``c`` becomes ``(c + 0.5) s - 0.5``;
-    distortion acts on normalised coordinates and stays.
+    distortion acts on normalised coordinates and stays.  A number ``size``
+    scales each sensor by that factor (``1 / 3`` for fast tests).
     """
     def scaled(camera: Camera) -> Camera:
-        sx, sy = size[0] / camera.size[0], size[1] / camera.size[1]
+        if np.ndim(size):
+            target = tuple(size)
+            sx, sy = target[0] / camera.size[0], target[1] / camera.size[1]
+        else:
+            target = (round(camera.size[0] * size), round(camera.size[1] * size))
+            sx = sy = float(size)
         K = np.asarray(camera.K, float).copy()
         K[0, :2] *= sx
         K[1, 1] *= sy
         K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
         K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-        return Camera.create(K, camera.dist_coefficients(), camera.R_cam_world, camera.t_cam_world, size)
+        return Camera.create(K, camera.dist_coefficients(), camera.R_cam_world, camera.t_cam_world, target)
 
     return StereoRig(scaled(rig.left), scaled(rig.right), rig.port_left, rig.port_right, rig.extra)

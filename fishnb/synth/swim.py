@@ -1,14 +1,15 @@
 """Where fish are in a tank and how they swim from frame to frame.
 
-Placement follows what tank recordings show: fish all over the image
-(including partly outside it), at 40-400 mm behind the glass with more of
+Placement follows what tank recordings show: fish all over both images
+(including partly outside them), at 40-400 mm behind the glass with more of
 them far away, a quarter close to the back wall, a third among the plants,
 loose groups that swim the same way (and hide each other), every heading
 including head-on.  Motion is smooth: heading and speed follow
 Ornstein-Uhlenbeck processes (turn rates decorrelate in ~0.8 s), fish turn
 away from the glass, the walls, the floor and the surface, and bend into a
 C while turning; the tail wave's phase is random per frame (at a few frames
-per second it aliases anyway).
+per second it aliases anyway).  About one fish in eight darts at 3-7 body
+lengths per second, the rest cruise at 0.4-2.
 """
 
 from typing import NamedTuple
@@ -84,20 +85,27 @@ def _body_points(centre, forward, length):
     return centre[:, None, :] + (t[None, :, None] * length[:, None, None]) * forward[:, None, :]
 
 
-def _random_pixels_rays(rng, view, tank, n):
-    w, h = view.size
-    uv = np.stack([rng.uniform(-0.08, 1.08, n) * w, rng.uniform(-0.08, 1.08, n) * h], axis=1)
-    origin, direction, valid = backproject_rays(view.camera, view.port, uv)
+def _random_pixels_rays(rng, views, tank, n):
+    """Rays (tank coordinates) through ``n`` random pixels, shared out over the views, 8 % beyond each border."""
+    parts = []
+    for k, view in enumerate(views):
+        count = n // len(views) + (k < n % len(views))
+        w, h = view.size
+        uv = np.stack([rng.uniform(-0.08, 1.08, count) * w, rng.uniform(-0.08, 1.08, count) * h], axis=1)
+        parts.append(backproject_rays(view.camera, view.port, uv))
+    origin, direction, valid = (np.concatenate(a) for a in zip(*parts))
+    order = rng.permutation(n)
+    origin, direction, valid = origin[order], direction[order], valid[order]
     return tank.frame.from_world(np.nan_to_num(origin)), np.nan_to_num(direction) @ tank.frame.R_world_tank, valid
 
 
-def place(rng: np.random.Generator, tank: Tank, view, fish: np.ndarray, length_mm: np.ndarray, height: np.ndarray) -> Swimmers:
-    """Put the given fish into the tank, spread over the left image (see the module docstring)."""
+def place(rng: np.random.Generator, tank: Tank, views, fish: np.ndarray, length_mm: np.ndarray, height: np.ndarray) -> Swimmers:
+    """Put the given fish into the tank, spread over the images of ``views`` (see the module docstring)."""
     n = len(fish)
     leaves = _leaf_centres(tank)
     # Candidate centres: many more than needed, drawn in one batch of rays.
     m = 8 * n + 64
-    origin, direction, valid = _random_pixels_rays(rng, view, tank, m)
+    origin, direction, valid = _random_pixels_rays(rng, views, tank, m)
     far = min(DEPTH_MM[1], tank.back_mm - 8.0)
     mode = rng.choice(3, m, p=[0.5, 0.25, 0.25])
     depth = np.where(mode == 1, rng.uniform(far - 70, far, m), DEPTH_MM[0] + (far - DEPTH_MM[0]) * np.sqrt(rng.uniform(0, 1, m)))
@@ -138,13 +146,15 @@ def place(rng: np.random.Generator, tank: Tank, view, fish: np.ndarray, length_m
             centres[i], kept[i] = centre, True
             break
     cruise = rng.uniform(0.4, 2.0, n) * length_mm
+    # Most fish cruise; some dart (3-7 body lengths per second) and blur in the exposure.
+    speed = np.where(rng.uniform(size=n) < 0.12, rng.uniform(3.0, 7.0, n) * length_mm, cruise * rng.lognormal(0, 0.5, n))
     return Swimmers(
         fish=np.asarray(fish)[kept],
         centre=centres[kept],
         yaw=yaw[kept],
         pitch=pitch[kept],
         roll=rng.normal(0, 0.15, n)[kept],
-        speed=(cruise * rng.lognormal(0, 0.5, n))[kept],
+        speed=speed[kept],
         cruise=cruise[kept],
         yaw_rate=rng.normal(0, TURN_SIGMA, n)[kept],
         length_mm=np.asarray(length_mm, float)[kept],

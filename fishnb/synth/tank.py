@@ -19,6 +19,7 @@ from fishnb.synth.plants import Props, random_props
 from fishnb.synth.textures import TextureBank
 
 SCENES = ("noBG", "wBG")
+SCENE_TEXTURES = {"noBG": ("busy", "gravel", "surface"), "wBG": ("paper", "gravel", "surface")}
 
 
 class TankFrame(NamedTuple):
@@ -100,6 +101,8 @@ class Tank(NamedTuple):
     surface: np.ndarray  # underside of the water surface
     texel_mm: float
     texture_offset_mm: np.ndarray  # (3, 2) where texel (0, 0) of each texture sits in its plane
+    texture_axes: np.ndarray  # (3, 2, 2) plane mm -> texel directions (a rotation, maybe mirrored)
+    texture_gain: np.ndarray  # (3, 3) display-space colour gain of each texture
     props: Props
     lighting: Lighting
     optics: Optics
@@ -142,7 +145,7 @@ def random_lighting(rng: np.random.Generator, frame: TankFrame, scene: str) -> L
         direction=direction / np.linalg.norm(direction),
         colour=colour,
         ambient=float(rng.uniform(0.35, 0.6)),
-        exposure=float(rng.uniform(1.05, 1.35) if white else rng.uniform(0.7, 1.5)),
+        exposure=float(rng.uniform(1.0, 1.35) if white else rng.uniform(0.5, 1.5)),
         top_gain=float(rng.uniform(0.0, 0.12)),
         caustics=float(rng.uniform(0.0, 0.25) if rng.uniform() < 0.6 else 0.0),
         haze_per_mm=float(rng.uniform(0.0004, 0.0018)),
@@ -152,7 +155,7 @@ def random_lighting(rng: np.random.Generator, frame: TankFrame, scene: str) -> L
 
 def random_optics(rng: np.random.Generator) -> Optics:
     return Optics(
-        exposure_ms=float(np.exp(rng.uniform(np.log(3.0), np.log(22.0)))),
+        exposure_ms=float(np.exp(rng.uniform(np.log(4.0), np.log(30.0)))),
         f_number=float(np.exp(rng.uniform(np.log(4.0), np.log(11.0)))),
         focus_depth_mm=float(rng.uniform(120.0, 320.0)),
         noise_gain=float(rng.uniform(0.02, 0.25)),
@@ -176,6 +179,10 @@ def random_tank(rng: np.random.Generator, rig: StereoRig, scene: str, bank: Text
     floor_mm = floor_at_back + slope * back
     # The water surface is in view in about a third of the clips.
     surface = b_top + (rng.uniform(0.02, 0.12) if rng.uniform() < 0.35 else -rng.uniform(5, 80)) * (b_bottom - b_top)
+    textures = [bank.get(kind, rng) for kind in SCENE_TEXTURES[scene]]
+    angles = rng.uniform(0, 2 * np.pi, 3)
+    mirror = np.where(rng.uniform(size=3) < 0.5, -1.0, 1.0)
+    axes = np.stack([[[np.cos(a), -np.sin(a)], [m * np.sin(a), m * np.cos(a)]] for a, m in zip(angles, mirror)])
     tank = Tank(
         scene=scene,
         frame=frame,
@@ -183,11 +190,13 @@ def random_tank(rng: np.random.Generator, rig: StereoRig, scene: str, bank: Text
         floor_mm=float(floor_mm),
         floor_slope=slope,
         surface_mm=float(surface),
-        wall=bank.get("paper" if scene == "wBG" else "busy", rng),
-        floor=bank.get("gravel", rng),
-        surface=bank.get("surface", rng),
+        wall=textures[0][0],
+        floor=textures[1][0],
+        surface=textures[2][0],
         texel_mm=bank.texel_mm,
         texture_offset_mm=rng.uniform(-0.5, -0.3, (3, 2)) * bank.size * bank.texel_mm,
+        texture_axes=axes,
+        texture_gain=np.stack([gain for _, gain in textures]),
         props=Props.empty(),
         lighting=random_lighting(rng, frame, scene),
         optics=random_optics(rng),

@@ -3,8 +3,9 @@
 Textures are square uint8 RGB images whose texels are ``texel_mm`` wide, so
 pebble and leaf sizes are physical; they are drawn with OpenCV primitives and
 blurred noise (no per-pixel Python).  A :class:`TextureBank` makes a few of
-each kind once per dataset and hands them out with a random flip, rotation and
-colour shift, which keeps per-clip cost low and variety high.
+each kind once per dataset and hands them out with a random colour gain; the
+tank places each at a random offset, angle and mirror image, which keeps
+per-clip cost low and variety high.
 """
 
 import cv2
@@ -100,12 +101,12 @@ def busy_wall(rng: np.random.Generator, size: int, texel_mm: float) -> np.ndarra
         if blur_mm:
             image = cv2.GaussianBlur(image, (0, 0), blur_mm / texel_mm)
     # Light specks and streaks: reflections and debris that look a little like fish.
-    for _ in range(int(area_mm2 / 4000)):
+    for _ in range(int(area_mm2 / 15000)):
         x, y = rng.uniform(0, size, 2)
         ln = rng.uniform(5, 25) / texel_mm
         a = rng.uniform(0, np.pi)
         tip = (int(x + ln * np.cos(a)), int(y + ln * np.sin(a)))
-        cv2.line(image, (int(x), int(y)), tip, tuple(float(v) for v in rng.uniform(100, 180) * np.array([0.95, 1.0, 0.9])), max(1, int(rng.uniform(0.8, 2.5) / texel_mm)), cv2.LINE_AA)
+        cv2.line(image, (int(x), int(y)), tip, tuple(float(v) for v in rng.uniform(70, 130) * np.array([0.95, 1.0, 0.9])), max(1, int(rng.uniform(0.8, 2.5) / texel_mm)), cv2.LINE_AA)
     grain = 1 + 0.12 * smooth_noise(rng, size, 1.5 / texel_mm)[..., 0]
     return np.clip(image * grain[..., None], 0, 255).astype(np.uint8)
 
@@ -157,12 +158,20 @@ class TextureBank:
             _SHARED[key] = cls(seed, texel_mm, size)
         return _SHARED[key]
 
-    def fill(self) -> "TextureBank":
-        """Make every texture now (otherwise each is made the first time it is drawn)."""
-        for kind in KINDS:
+    def fill(self, kinds=KINDS) -> "TextureBank":
+        """Make every texture of ``kinds`` now (otherwise each is made the first time it is drawn)."""
+        for kind in kinds:
             for index in range(self.per_kind):
                 self._make(kind, index)
         return self
+
+    def textures(self) -> dict:
+        """The textures made so far, to hand to another process's bank."""
+        return dict(self._cache)
+
+    def adopt(self, textures: dict) -> None:
+        """Take textures made by another bank of the same seed and size."""
+        self._cache.update(textures)
 
     def _make(self, kind: str, index: int) -> np.ndarray:
         key = (kind, index)
@@ -171,10 +180,7 @@ class TextureBank:
             self._cache[key] = _MAKERS[kind](maker_rng, self.size, self.texel_mm)
         return self._cache[key]
 
-    def get(self, kind: str, rng: np.random.Generator) -> np.ndarray:
-        """One texture of ``kind``, flipped, rotated and colour-shifted at random (a new array)."""
-        image = np.rot90(self._make(kind, int(rng.integers(self.per_kind))), int(rng.integers(4)))
-        if rng.uniform() < 0.5:
-            image = image[:, ::-1]
-        gain = rng.uniform(0.85, 1.15) * rng.uniform(0.97, 1.03, 3)
-        return cv2.transform(np.ascontiguousarray(image), np.diag(gain).astype(np.float32))
+    def get(self, kind: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One texture of ``kind`` (shared, do not modify) and a random colour gain (3,) to render it with."""
+        image = self._make(kind, int(rng.integers(self.per_kind)))
+        return image, rng.uniform(0.85, 1.15) * rng.uniform(0.97, 1.03, 3)

@@ -20,7 +20,7 @@ import numpy as np
 
 from fishnb.keypoints import KEYPOINTS
 from fishnb.synth.quality import quality_class
-from fishnb.synth.render import FishLayer
+from fishnb.synth.sprites import FishLayer
 
 # Half-angle (deg) of the cone of view directions from which the body hides a keypoint:
 # (fish axis the cone is around, in terms of forward f and up u; half-angle).

@@ -34,10 +34,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=int, default=2, help="data-loader workers (ultralytics uses none on the CPU)")
     g.add_argument("--device", default="cpu", help="cpu, 0 (first CUDA GPU), ...")
     g.add_argument("--resume", action="store_true", help="continue an interrupted stage 1 from RUN/stage1/weights/last.pt")
+    g.add_argument("--init", metavar="WEIGHTS", help="start stage 1 from an earlier run's RUN/stage1/weights/best.pt instead of from scratch")
     g.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", type=_setting,
                    help="more ultralytics training settings, e.g. warmup_epochs=1 scale=0.3 (numbers and true/false are parsed)")
     g.add_argument("--seed", type=int, default=0)
     g = p.add_argument_group("stage 2 (quality head only)")
+    g.add_argument("--quality-data", nargs="+", help="datasets whose quality labels stage 2 learns (default: --data)")
     g.add_argument("--quality-epochs", type=int, default=30)
     g.add_argument("--quality-batch", type=int, default=16)
     g.add_argument("--quality-lr", type=float, default=1e-3)

@@ -4,11 +4,13 @@ Ultralytics reads its environment when it is first imported, so
 :func:`configure` must run before that; ``fishnb.train`` calls it on import.
 The dataset check looks for ``Arial.ttf`` in the config folder and downloads it
 when missing: any TrueType font will do, so matplotlib's DejaVu Sans is put
-there.
+there (and into the folder ultralytics already chose, if something imported
+it first).
 """
 
 import os
 import shutil
+import sys
 from pathlib import Path
 
 DEFAULT_CONFIG_DIR = Path.home() / ".cache" / "fishnb" / "ultralytics"
@@ -21,10 +23,14 @@ def configure(config_dir: str | Path | None = None) -> Path:
     os.environ["YOLO_OFFLINE"] = "1"
     os.environ["YOLO_AUTOINSTALL"] = "false"
     os.environ.setdefault("YOLO_VERBOSE", "true")
-    font = config_dir / "Ultralytics" / "Arial.ttf"
-    if not font.is_file():
-        import matplotlib
+    folders = [config_dir / "Ultralytics"]
+    if "ultralytics.utils" in sys.modules:
+        folders.append(Path(sys.modules["ultralytics.utils"].USER_CONFIG_DIR))
+    for folder in folders:
+        font = folder / "Arial.ttf"
+        if not font.is_file():
+            import matplotlib
 
-        font.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf", font)
+            font.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf", font)
     return config_dir

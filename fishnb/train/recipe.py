@@ -98,15 +98,19 @@ def run_recipe(args, log=print) -> dict:
         from fishnb.train.stage1 import train_stage1
 
         extra = {"close_mosaic": args.close_mosaic, "patience": args.patience, **dict(args.set)}
+        init = Path(args.init) if args.init else None
         stage1_weights, seconds = train_stage1(
-            crops_yaml, run, args.scale, crop, args.epochs, args.batch, args.device, args.workers, args.seed, args.resume, **extra
+            crops_yaml, run, args.scale, crop, args.epochs, args.batch, args.device, args.workers, args.seed, args.resume, init, **extra
         )
-        summary["stage1"] = {"model": f"yolo11{args.scale}-pose.yaml", "imgsz": crop, "epochs": args.epochs, "batch": args.batch,
+        summary["stage1"] = {"model": str(init) if init else f"yolo11{args.scale}-pose.yaml", "imgsz": crop, "epochs": args.epochs, "batch": args.batch,
                              "settings": extra, "seconds": round(seconds, 1), "final_validation_on_crops": _stage1_metrics(run)}
+        if init is not None:
+            summary["stage1"]["init_run"] = _init_run(init)
         _save(summary, run)
     quality_weights = run / "stage2" / "quality_head.pt"
     if "stage2" in stages:
-        summary["stage2"] = _stage2(args, train_sets, stage1_weights, quality_weights, log)
+        quality_sets = [dataset_folder(p) for p in args.quality_data] if args.quality_data else train_sets
+        summary["stage2"] = _stage2(args, quality_sets, stage1_weights, quality_weights, log)
         _save(summary, run)
     model_path = run / "model.onnx"
     if "export" in stages:
@@ -124,6 +128,17 @@ def run_recipe(args, log=print) -> dict:
     if args.model_out:
         _publish(run, Path(args.model_out))
     return summary
+
+
+def _init_run(init: Path) -> dict | None:
+    """What the run that made ``init`` (``RUN/stage1/weights/best.pt``) did, from its summary."""
+    path = init.resolve().parents[2] / "summary.json"
+    if not path.is_file():
+        return None
+    earlier = json.loads(path.read_text())
+    stage1 = earlier.get("stage1", {})
+    return {"command": earlier.get("command"), "train_datasets": earlier.get("train_datasets"), "crops": earlier.get("crops"),
+            "model": stage1.get("model"), "epochs": stage1.get("epochs"), "seconds": stage1.get("seconds")}
 
 
 def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, log) -> dict:
@@ -144,6 +159,7 @@ def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, log) 
     history = train_quality_head(head, cached, args.quality_epochs, args.quality_batch, args.quality_lr, seed=args.seed, device=args.device, log=log)
     save_quality_head(head, quality_weights, history)
     return {
+        "datasets": [str(folder) for folder in train_sets],
         "images": len(items),
         "input_size": args.imgsz,
         "epochs": args.quality_epochs,

@@ -25,10 +25,13 @@ def train_stage1(
     workers: int = 2,
     seed: int = 0,
     resume: bool = False,
+    init: Path | None = None,
     **overrides,
 ) -> tuple[Path, float]:
-    """Train from scratch; returns the path of the best checkpoint and the wall time in seconds.
+    """Train; returns the path of the best checkpoint and the wall time in seconds.
 
+    From scratch, or from the weights of an earlier stage-1 checkpoint
+    ``init`` (a new schedule: warm-up, decay, mosaic off at the end).
     ``overrides`` go to ultralytics' trainer unchanged (e.g. ``close_mosaic``,
     ``patience``, ``lr0``).  ``resume`` continues ``out/stage1/weights/last.pt``.
     """
@@ -38,7 +41,7 @@ def train_stage1(
         model = YOLO(run / "weights" / "last.pt")
         model.train(resume=True)
     else:
-        model = YOLO(f"yolo11{scale}-pose.yaml", task="pose")
+        model = YOLO(init if init is not None else f"yolo11{scale}-pose.yaml", task="pose")
         settings = dict(
             data=str(data_yaml),
             epochs=epochs,

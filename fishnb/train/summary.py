@@ -35,11 +35,13 @@ def summary_markdown(summary: dict) -> str:
     out = ["# fishnb detector: training summary", ""]
     if summary.get("command"):
         out += ["```", summary["command"], "```", ""]
-    out.append(f"fishnb {summary.get('fishnb_version')}, ultralytics {summary.get('ultralytics')}, torch {summary.get('torch')}, "
-               f"machine {summary.get('machine')}")
+    machine = summary.get("machine", {})
+    out.append(f"fishnb {summary.get('fishnb_version')}, ultralytics {summary.get('ultralytics')}, torch {summary.get('torch')}; "
+               f"{machine.get('cpus')} CPUs ({machine.get('processor')}), device {machine.get('device')}")
     out.append("")
     for entry in summary.get("train_datasets", []):
-        out.append(f"- training set `{entry['path']}` (scene {entry['scene']}, seed {entry['seed']}): {entry['images']} images "
+        origin = f"scene {entry['scene']}, seed {entry['seed']}" if entry.get("scene") else "no meta.json"
+        out.append(f"- training set `{entry['path']}` ({origin}): {entry['images']} images "
                    f"{entry['image_size']}, {entry['fish']} fish (low {entry['fish_low']}, medium {entry['fish_medium']}, high {entry['fish_high']})")
     if "crops" in summary:
         c = summary["crops"]
@@ -47,6 +49,10 @@ def summary_markdown(summary: dict) -> str:
     if "stage1" in summary:
         s = summary["stage1"]
         out.append(f"- stage 1: {s['model']}, {s['epochs']} epochs at {s['imgsz']} px, batch {s['batch']}, {s['seconds'] / 3600:.2f} h")
+        init = s.get("init_run")
+        if init:
+            out.append(f"  - started from an earlier run ({init['model']}, {init['epochs']} epochs, {init['seconds'] / 3600:.2f} h, "
+                       f"{sum(d['images'] for d in init['train_datasets'] or [])} training images): `{init['command']}`")
     if "stage2" in summary:
         s = summary["stage2"]
         out.append(f"- stage 2: quality head only, {s['epochs']} epochs on {s['images']} un-augmented images at {s['input_size']} px, "

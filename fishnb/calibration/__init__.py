@@ -1,0 +1,14 @@
+"""Calibration of a stereo rig and its glass port from checkerboard shots.
+
+``board`` (the checkerboard), ``corners`` (OpenCV detection), ``pinhole``
+(in-air calibration, OpenCV), ``initial`` (a start without a guess),
+``refractive`` (the joint Levenberg-Marquardt fit), ``report`` (covariance
+and warnings), ``session`` (a whole folder), ``sensitivity`` (what
+calibration errors do to fish lengths).
+"""
+
+from fishnb.calibration.board import Board
+from fishnb.calibration.refractive import Options
+from fishnb.calibration.session import calibrate_folder, calibrate_water
+
+__all__ = ["Board", "Options", "calibrate_folder", "calibrate_water"]

@@ -1,0 +1,95 @@
+"""``fishnb demo``: the whole pipeline on the embedded sample, end to end.
+
+1. lengths from the sample's stereo keypoints, checked against their truth;
+2. detection with the shipped model on both scenes, then matching,
+   refinement, filters and lengths in all 8 Qu/Te/Di combinations - the
+   paper's ablation, against the ground truth;
+3. the multi-session sample measured with the default pipeline, and growth
+   statistics over its sessions.
+
+Everything lands in one folder; a short summary is printed at the end.
+"""
+
+from pathlib import Path
+
+import pandas as pd
+
+from fishnb import plotting
+from fishnb.evaluate import ABLATION_COLUMNS, ablate, detect_dataset, detection_boxes, quality_confusion
+from fishnb.growth import GrowthOptions, analyse_growth, check_measurements, place_in_time
+from fishnb.growth.report import growth_fit_dict, summary_lines, write_growth_outputs
+from fishnb.lengths import measure_lengths, read_keypoints
+from fishnb.notebook import DATA
+from fishnb.rig import load_rig
+from fishnb.stereo.config import PipelineConfig
+from fishnb.stereo.run import OnnxDetector, find_pairs, measure_pairs
+from fishnb.timing import StageTimer
+
+SAMPLE = DATA / "sample"
+SCENES = ("noBG", "wBG")
+
+
+def _say(step: str) -> None:
+    print(f"\n== {step}", flush=True)
+
+
+def demo_lengths(out: Path, timer: StageTimer) -> dict:
+    """``fishnb lengths`` on the sample keypoints; returns the largest error against the true lengths."""
+    with timer.stage("lengths"):
+        rig = load_rig(SAMPLE / "rig.json")
+        lengths = measure_lengths(rig, read_keypoints(SAMPLE / "keypoints.csv"))
+        lengths.to_csv(out / "lengths.csv", index=False)
+        truth = pd.read_csv(SAMPLE / "lengths_true.csv").set_index("fish")["length_mm"]
+        error = (lengths.set_index("fish")["length_mm"] - truth).abs()
+    print(f"{lengths['length_mm'].notna().sum()} fish from keypoints, largest error against the truth {error.max():.2e} mm -> {out / 'lengths.csv'}")
+    return {"lengths_max_error_mm": float(error.max())}
+
+
+def demo_ablation(out: Path, detector, timer: StageTimer) -> pd.DataFrame:
+    """Detect the scene samples once, run all 8 combinations, write the tables and figures."""
+    caches = [detect_dataset(SAMPLE / scene, detector, timer) for scene in SCENES]
+    ablation, rows = ablate(caches, timer=timer)
+    folder = out / "ablation"
+    folder.mkdir(exist_ok=True)
+    ablation.to_csv(folder / "ablation.csv", index=False, columns=[c for c in ABLATION_COLUMNS if c in ablation])
+    rows.to_csv(folder / "measurements.csv", index=False)
+    pd.concat([quality_confusion(detection_boxes(c), c.truth).assign(scene=c.scene) for c in caches]).to_csv(folder / "quality_confusion.csv")
+    for value, name in (("bad_match_pct", "bad_matches"), ("rmse_mm", "rmse")):
+        plotting.ablation_table(ablation, value).savefig(folder / f"ablation_{name}.png", bbox_inches="tight")
+    with pd.option_context("display.width", 140):
+        print(ablation[["scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]].round(2).to_string(index=False))
+    return ablation
+
+
+def demo_growth(out: Path, detector, options: GrowthOptions, timer: StageTimer):
+    """Measure the multi-session sample and fit growth over its sessions."""
+    folder = SAMPLE / "sessions"
+    # All matched fish are kept here; the growth step applies the filters (Qu and Di by default).
+    rows = measure_pairs(load_rig(folder / "rig.json"), find_pairs(folder), detector, out / "sessions_measurements.csv",
+                         PipelineConfig().with_components("none"), timer, progress=True, resume=False)
+    with timer.stage("growth"):
+        table = place_in_time(check_measurements(rows, str(out / "sessions_measurements.csv")))
+        analysis = analyse_growth(table, options)
+        write_growth_outputs(analysis, out / "growth")
+    print("\n".join(summary_lines(analysis)))
+    return analysis
+
+
+def run_demo(out: str | Path = "fishnb-demo", model=None, growth_options: GrowthOptions = GrowthOptions(), timer: StageTimer | None = None) -> dict:
+    """Run the demo into ``out``; returns the headline numbers."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    timer = timer or StageTimer()
+    _say("1/3 lengths from stereo keypoints (data/sample/keypoints.csv)")
+    results = demo_lengths(out, timer)
+    detector = OnnxDetector(model)
+    _say("2/3 detect, match, refine, filter, triangulate: the 8 Qu/Te/Di combinations on both scenes")
+    ablation = demo_ablation(out, detector, timer)
+    default = ablation[ablation.Qu & ~ablation.Te & ablation.Di].set_index("scene")
+    results.update({f"{scene}_{key}": float(default.loc[scene, key]) for scene in default.index for key in ("rmse_mm", "bad_match_pct", "n_measured")})
+    _say("3/3 growth over the sample's sessions")
+    analysis = demo_growth(out, detector, growth_options, timer)
+    fit = growth_fit_dict(analysis)
+    results.update({key: fit.get(key) for key in ("model", "L_inf_mm", "L_inf_mm_sd", "k_per_day", "k_per_day_sd")})
+    timer.write_json(out / "timings.json")
+    return results
