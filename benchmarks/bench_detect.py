@@ -4,8 +4,8 @@ A stereo pair runs as one batch of two (how fishnb.detect runs pairs);
 ``detect_ms_per_image`` is letterbox + network + decoding/NMS divided by two,
 ``detect_prepost_share`` the pre- plus post-processing time over the network
 time (goal <= 0.10).  Baselines in the same run: the full 1024 x 1024 square
-letterbox instead of the stride-multiple rectangle, and the two images as two
-batches of one.  Image reading (JPEG/PNG decoding) is reported apart.
+letterbox instead of the stride-multiple rectangle, and one image as a batch
+of one.  Image reading (JPEG/PNG decoding) is reported apart.
 """
 
 import time
@@ -31,13 +31,15 @@ def _pair() -> tuple[list[np.ndarray], float | None]:
     return pair, (time.perf_counter() - start) / 2
 
 
-def _time(model, images, repeats: int, **options) -> dict:
-    detect_arrays(model, images, **options)  # warm-up: onnxruntime allocates on the first call
+def _stage_ms(model, images, **options) -> dict:
+    """Milliseconds per image of each stage for one call on ``images``."""
     timer = StageTimer()
-    for _ in range(repeats):
-        detect_arrays(model, images, timer=timer, **options)
-    n = repeats * len(images)
-    return {stage: 1000 * seconds / n for stage, seconds in timer.seconds.items()}
+    detect_arrays(model, images, timer=timer, **options)
+    return {stage: 1000 * seconds / len(images) for stage, seconds in timer.seconds.items()}
+
+
+def _median(records: list[dict]) -> dict:
+    return {stage: float(np.median([r[stage] for r in records])) for stage in records[0]}
 
 
 def run(quick: bool, model_path: Path = SHIPPED_MODEL) -> dict:
@@ -45,10 +47,15 @@ def run(quick: bool, model_path: Path = SHIPPED_MODEL) -> dict:
         return {"detect_skipped": f"no model at {model_path}"}
     model = load_detector(model_path)
     pair, read_s = _pair()
-    repeats = 2 if quick else 8
-    rect = _time(model, pair, repeats)
-    square = _time(model, pair, repeats, rect=False)
-    batch1 = np.mean([sum(_time(model, [image], repeats).values()) for image in pair])
+    setups = {"pair": (pair, {}), "square": (pair, {"rect": False}), "single": ([pair[0]], {})}
+    for images, options in setups.values():
+        detect_arrays(model, images, **options)  # warm-up: onnxruntime allocates on the first call
+    # Rounds alternate the set-ups, so a busy moment of a shared machine hits them alike; medians per stage.
+    records = {name: [] for name in setups}
+    for _ in range(3 if quick else 10):
+        for name, (images, options) in setups.items():
+            records[name].append(_stage_ms(model, images, **options))
+    rect, square, single = (_median(records[name]) for name in setups)
     prepost = rect["preprocess"] + rect["postprocess"]
     return {
         "detect_providers": ",".join(model.providers),
@@ -60,5 +67,5 @@ def run(quick: bool, model_path: Path = SHIPPED_MODEL) -> dict:
         "detect_read_ms_per_image": round(1000 * read_s, 1) if read_s is not None else None,
         "detect_square_input_ms_per_image": round(sum(square.values()), 1),
         "detect_rect_speedup_vs_square": round(sum(square.values()) / sum(rect.values()), 3),
-        "detect_batch1_ms_per_image": round(float(batch1), 1),
+        "detect_batch1_ms_per_image": round(sum(single.values()), 1),
     }

@@ -320,6 +320,17 @@ def _add_detector_options(p):
                         help="instead of the network, ground-truth keypoints (truth.csv) with Gaussian noise of SIGMA px")
     p.add_argument("--conf", type=float, default=0.25, help="minimum detection score (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the oracle's noise (default %(default)s)")
+    p.add_argument("--max-reprojection-px", type=float, default=None, metavar="PX",
+                   help="also drop matches whose keypoints miss each other by more than PX (RMS reprojection; default: off, as the paper)")
+
+
+def _pipeline_config(args, components: str | None = None):
+    from dataclasses import replace
+
+    from fishnb.stereo.config import PipelineConfig
+
+    config = PipelineConfig() if components is None else PipelineConfig().with_components(components)
+    return replace(config, max_reprojection_px=args.max_reprojection_px)
 
 
 def _detector(args, folder: Path | None):
@@ -359,14 +370,13 @@ def _run_measure(args, timer: StageTimer) -> int:
     from dataclasses import replace
 
     from fishnb.rig import load_rig
-    from fishnb.stereo.config import PipelineConfig
     from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs
 
     if (args.pairs is None) == (args.left is None and args.right is None):
         raise FishnbInputError("give either --left L.png --right R.png or --pairs DIR")
     if args.pairs is None and (args.left is None or args.right is None):
         raise FishnbInputError("--left and --right go together")
-    config = PipelineConfig().with_components(args.filters)
+    config = _pipeline_config(args, args.filters)
     with timer.stage("setup"):
         if args.pairs is not None:
             pairs = find_pairs(args.pairs)
@@ -418,7 +428,7 @@ def _run_ablate(args, timer: StageTimer) -> int:
     summaries, measurements, confusions = [], [], []
     for folder in args.datasets:
         cache = detect_dataset(folder, _detector(args, folder), timer)
-        rows, measured = ablate([cache], timer=timer)
+        rows, measured = ablate([cache], _pipeline_config(args), timer=timer)
         summaries.append(rows)
         measurements.append(measured)
         confusions.append(quality_confusion(detection_boxes(cache), cache.truth).assign(scene=cache.scene))

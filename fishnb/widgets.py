@@ -124,10 +124,11 @@ def ablation_explorer(caches) -> widgets.VBox:
         "min_axis_angle_deg": widgets.FloatSlider(value=base.min_axis_angle_deg, min=0.0, max=80.0, step=5.0, description="angle deg"),
         "epipolar_cap_px": widgets.FloatSlider(value=base.epipolar_cap_px, min=10.0, max=400.0, step=10.0, description="cap px"),
         "band_px": widgets.FloatSlider(value=base.band_px, min=1.0, max=15.0, step=1.0, description="band px"),
+        "max_reprojection_px": widgets.FloatSlider(value=0.0, min=0.0, max=50.0, step=1.0, description="max reproj (0: off)"),
     }
 
-    def draw(Qu, Te, Di, **thresholds):
-        config = replace(base, quality_filter=Qu, template_refinement=Te, direction_filter=Di, **thresholds)
+    def draw(Qu, Te, Di, max_reprojection_px, **thresholds):
+        config = replace(base, quality_filter=Qu, template_refinement=Te, direction_filter=Di, max_reprojection_px=max_reprojection_px or None, **thresholds)
         rows = pd.concat([run_config(cache, config) for cache in caches], ignore_index=True)
         return plotting.measured_vs_true(rows, f"components: {config.components}")
 

@@ -16,6 +16,9 @@ from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from tests.detect_cases import anchor_rows, constant_model, fish_truth
 
 SAMPLE = Path(__file__).parents[1] / "data" / "sample"
+# Bounds for the shipped model on the sample pairs, below its held-out numbers (data/models/*.md).
+SAMPLE_MIN_RECALL = 0.5
+SAMPLE_MAX_MEDIAN_ERROR_PX = 8.0
 
 
 def test_letterbox_of_the_paper_camera():
@@ -255,3 +258,21 @@ def test_shipped_model_layout():
     assert model.input_size == (1024, 1024) and model.fixed_batch is None
     assert model.keypoints == KEYPOINTS and model.quality_classes == QUALITY_CLASSES
     assert model.session.get_outputs()[0].shape[1] == 23
+
+
+SAMPLE_SETS = sorted({p.parent.parent for p in SAMPLE.rglob("images/left")}) if SAMPLE.is_dir() else []
+
+
+@pytest.mark.skipif(not (SHIPPED_MODEL.is_file() and SAMPLE_SETS), reason="no shipped model or no sample data")
+def test_shipped_model_finds_the_sample_fish():
+    """Known truth: the sample's labels.  Loose bounds (a few images); the held-out numbers are in the model's summary."""
+    from fishnb.detect.compare import match_dataset
+
+    images = [sorted((d / "images" / side).glob("*"))[0] for d in SAMPLE_SETS for side in ("left", "right")]
+    table = detect(load_detector(), images)
+    matched = pd.concat([match_dataset(table, d, images) for d in SAMPLE_SETS], ignore_index=True)
+    clear = matched[matched["quality_true"].isin(["high", "medium"])]
+    assert clear["matched"].mean() >= SAMPLE_MIN_RECALL
+    high = matched[matched["quality_true"] == "high"]
+    errors = high[[f"{name}_error_px" for name in KEYPOINTS]].to_numpy().ravel()
+    assert np.nanmedian(errors) <= SAMPLE_MAX_MEDIAN_ERROR_PX

@@ -122,6 +122,8 @@ def test_filters_give_reasons():
     assert reasons[3] == "Di: body 30 deg from the optical axis < 45"
     off = drop_reasons(np.array(["low"]), np.array(["low"]), np.array([1.0]), np.array([1.0]), np.array([10.0]), np.array([True]), PipelineConfig(quality_filter=False, direction_filter=False))
     assert off == [""]
+    strict = drop_reasons(np.array(["high"] * 2), np.array(["high"] * 2), np.full(2, 2.0), np.full(2, 2.0), np.full(2, 80.0), np.ones(2, bool), PipelineConfig(max_reprojection_px=10.0), np.array([3.0, 25.0]))
+    assert strict[0] == "" and strict[1].startswith("reprojection 25.0 px > 10 px")
 
 
 def test_oracle_pipeline_measures_lengths_close_to_the_truth(dataset):

@@ -36,6 +36,9 @@ class PipelineConfig:
     keep_quality: tuple[str, ...] = ("high",)
     min_aspect: float = 1.5
     min_axis_angle_deg: float = 45.0
+    # Beyond the paper: drop matches whose five keypoints do not meet in 3D
+    # (RMS reprojection error above this, px; VIAME uses 20).  None = off.
+    max_reprojection_px: float | None = None
     # Triangulation: polish each 3D keypoint on its reprojection error.
     refine_points: bool = False
 

@@ -4,7 +4,9 @@
 both images.  [Di] drops fish seen head-on or tail-on: a box aspect ``w / h``
 below ``min_aspect`` (1.5) in either image, or a mouth -> caudal-fin line less
 than ``min_axis_angle_deg`` (45 deg) from the left camera's optical axis
-(Seibold et al., Section 4.2, "Match filtering").
+(Seibold et al., Section 4.2, "Match filtering").  Optionally, beyond the
+paper, matches whose keypoints do not meet in 3D (a large reprojection
+error: usually a wrong match) are dropped too.
 """
 
 import numpy as np
@@ -45,10 +47,16 @@ def direction_reasons(aspect_left, aspect_right, angle_deg, config: PipelineConf
     return reasons
 
 
-def drop_reasons(quality_left, quality_right, aspect_left, aspect_right, angle_deg, measurable, config: PipelineConfig) -> list[str]:
+def reprojection_reasons(reprojection_px, config: PipelineConfig) -> list[str]:
+    limit = config.max_reprojection_px
+    return ["" if limit is None or not e > limit else f"reprojection {e:.1f} px > {limit:g} px: the keypoints do not meet in 3D" for e in reprojection_px]
+
+
+def drop_reasons(quality_left, quality_right, aspect_left, aspect_right, angle_deg, measurable, config: PipelineConfig, reprojection_px=None) -> list[str]:
     """Why each match is dropped under ``config`` (``""`` for kept fish)."""
     n = len(measurable)
     qu = quality_reasons(quality_left, quality_right, config) if config.quality_filter else [""] * n
     di = direction_reasons(aspect_left, aspect_right, angle_deg, config) if config.direction_filter else [""] * n
     geometry = ["" if ok else "no length: the mouth or caudal-fin rays do not meet in the water" for ok in measurable]
-    return ["; ".join(part for part in parts if part) for parts in zip(geometry, qu, di)]
+    re = reprojection_reasons(reprojection_px, config) if reprojection_px is not None else [""] * n
+    return ["; ".join(part for part in parts if part) for parts in zip(geometry, qu, di, re)]

@@ -80,7 +80,7 @@ def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: Pipe
         measurable = valid[:, MOUTH] & valid[:, CAUDAL]
         length = np.linalg.norm(points[:, MOUTH] - points[:, CAUDAL], axis=-1)
         angle = axis_angle_deg(points[:, MOUTH], points[:, CAUDAL], np.asarray(rig.left.optical_axis_world))
-        reasons = drop_reasons(quality_left, quality_right, aspect_left, aspect_right, angle, measurable, config)
+        reasons = drop_reasons(quality_left, quality_right, aspect_left, aspect_right, angle, measurable, config, rms)
         kept = np.array([reason == "" for reason in reasons], bool)
     columns = {
         "pair": pair,
