@@ -71,6 +71,8 @@ def test_stage2_learns_a_quality_that_the_features_show():
         cached.append(CachedImage([f.half() for f in feats], anchors, quality))
     history = train_quality_head(head, cached, epochs=25, batch=8, lr=1e-2, log=lambda *_: None)
     assert history[-1]["anchor_accuracy"] > 0.9 and history[-1]["loss"] < history[0]["loss"]
+    balanced = train_quality_head(head, cached, epochs=2, batch=8, lr=1e-3, balance=True, log=lambda *_: None)
+    assert balanced[-1]["anchor_accuracy"] > 0.9
     for key, value in head.state_dict().items():
         if key in frozen:
             torch.testing.assert_close(value, frozen[key])
@@ -86,6 +88,16 @@ def test_letterbox_image_matches_ultralytics(rng):
         theirs = augment.LetterBox((1024, 1024), auto=False, scaleup=True, center=True)(image=image)
         ours = Letterbox.fit(size, (1024, 1024)).apply(image)
         np.testing.assert_array_equal(ours, theirs)
+
+
+def test_class_weights_even_out_the_quality_mix():
+    from fishnb.train.stage2 import CachedImage, class_weights
+
+    cached = [CachedImage([], torch.arange(7), torch.tensor([0, 1, 1, 1, 1, 2, -1]))]
+    weights = class_weights(cached)
+    torch.testing.assert_close(weights, torch.tensor([2.0, 0.5, 2.0]))  # 6 labelled anchors: 1, 4, 1
+    counts = torch.tensor([1.0, 4.0, 1.0])
+    torch.testing.assert_close(weights * counts, torch.full((3,), 2.0))  # every class weighs the same in all
 
 
 def test_evaluation_metrics_on_known_cases():
@@ -111,7 +123,8 @@ def smoke_run(tmp_path_factory):
     toy_dataset(root / "held_out", rng, pairs=2)
     argv = ["--data", "toy", "--eval", "held_out", "--out", "run", "--imgsz", str(IMGSZ), "--crop", "160",
             "--epochs", "1", "--batch", "4", "--val-fraction", "0.25", "--quality-epochs", "1", "--quality-batch", "4",
-            "--set", "warmup_epochs=0", "--quality-data", "held_out", "--model-out", "published/toy.onnx"]
+            "--set", "warmup_epochs=0", "--quality-data", "held_out", "--quality-balance",
+            "--model-out", "published/toy.onnx"]
     cwd = os.getcwd()
     os.chdir(root)
     try:
@@ -143,6 +156,7 @@ def test_smoke_run_summary(smoke_run):
     assert summary["command"].startswith("python -m fishnb.train --data toy")
     assert summary["stage1"]["settings"]["warmup_epochs"] == 0
     assert summary["stage2"]["datasets"] == ["held_out"] and summary["stage2"]["images"] == 4
+    assert summary["stage2"]["class_balanced"] is True
     metrics = summary["evaluation"]["toy"]
     assert metrics["images"] == 4 and metrics["fish"] == 12
     for key in ("pose_map50", "pose_map50_95", "recall50_high_medium", "quality_confusion_per_predicted"):
@@ -190,7 +204,7 @@ def test_stage1_can_start_from_an_earlier_checkpoint(smoke_run, tmp_path):
     init = run / "stage1" / "weights" / "best.pt"
     key = "model.0.conv.weight"
     before = YOLO(init).model.state_dict()[key].flatten().float()
-    best, seconds = train_stage1(run / "crops" / "dataset.yaml", tmp_path, imgsz=160, epochs=1, batch=4, init=init, warmup_epochs=0)
+    best, seconds = train_stage1(run / "crops" / "dataset.yaml", tmp_path, imgsz=160, epochs=1, batch=4, init=init)
     after = YOLO(best).model.state_dict()[key].flatten().float()
     assert best.is_file() and seconds > 0
     # One tiny epoch moves the first convolution a little: it starts from the checkpoint, not from a new init.

@@ -12,7 +12,7 @@ from fishnb.train.dataset import LabelledImage, crop_item, prepare_crops, read_d
 from fishnb.synth.labels import write_labels
 from tests.train_cases import toy_dataset
 
-SAMPLE = Path(__file__).parents[1] / "data" / "sample"
+SAMPLE = Path(__file__).parents[1] / "data" / "sample" / "noBG"
 
 
 def _item(boxes, keypoints, size=(1000, 800), visibility=None, quality=None) -> LabelledImage:

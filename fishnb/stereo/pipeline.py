@@ -40,9 +40,10 @@ def triangulate_keypoints(rig, uv_left: np.ndarray, uv_right: np.ndarray, refine
     points = np.asarray(result.p_world)[: m * k].reshape(m, k, 3)
     errors = np.asarray(result.reprojection_px)[: m * k].reshape(m, k, 2)
     valid = np.asarray(result.valid)[: m * k].reshape(m, k)
-    with np.errstate(invalid="ignore"):
-        rms = np.sqrt(np.nanmean(np.where(valid[..., None], errors, np.nan) ** 2, axis=(1, 2))) if m else np.zeros(0)
-    return points, rms, valid
+    squares = np.where(valid[..., None], errors, 0.0) ** 2
+    count = 2 * valid.sum(axis=1)
+    rms = np.sqrt(squares.sum(axis=(1, 2)) / np.maximum(count, 1))
+    return points, np.where(count > 0, rms, np.nan), valid
 
 
 def _quality_names(detections) -> np.ndarray:

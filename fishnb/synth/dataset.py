@@ -4,17 +4,21 @@ A dataset is a population of fish filmed in dated sessions; each session
 holds clips of consecutive frames (``frames`` per clip at ``fps``) in which the
 tank (plants, light, camera settings) stays and the fish swim; a new clip
 draws a new tank and puts the fish anew.  ``time_s`` counts seconds within a
-session: frames of a clip are ``1 / fps`` apart, clips ``CLIP_GAP_S`` apart.  Every clip has its own random
-stream (``seed``, session, clip), so a dataset is the same on every machine
-and run.  Images are encoded and written by a background thread while the
-next pair renders.
+session: frames of a clip are ``1 / fps`` apart, clips ``CLIP_GAP_S`` apart.
+Every clip has its own random stream (seed, session, clip), so a dataset does
+not depend on the order clips are rendered in: one process (images encoded
+on a background thread while the next pair renders) or several worker
+processes, each rendering whole clips, give the same files.
 """
 
+import contextlib
 import json
 import os
 import queue
 import shutil
+import sys
 import threading
+import types
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -296,6 +300,30 @@ _WORKER: "_ClipRenderer | None" = None
 _WORKER_ENV = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1", "OMP_NUM_THREADS": "1"}
 
 
+@contextlib.contextmanager
+def _worker_start():
+    """While worker processes start: their environment, and no re-import of the caller's ``__main__``.
+
+    A spawned process normally re-runs the parent's main module; workers need
+    nothing from it (they import this module), and hiding it keeps scripts
+    without an ``if __name__ == "__main__"`` guard and ``python -m fishnb``
+    from starting themselves again.
+    """
+    saved = {key: os.environ.get(key) for key in _WORKER_ENV}
+    main = sys.modules.get("__main__")
+    os.environ.update(_WORKER_ENV)
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
 def _start_worker(out, options, rig_json, population, textures) -> None:
     global _WORKER
     cv2.setNumThreads(1)
@@ -370,14 +398,9 @@ def synthesize(
 
             # Textures are made once here and handed to every worker.
             textures = texture_bank(options.seed, rig.left.size[0]).fill(SCENE_TEXTURES[options.scene]).textures()
-            saved = {key: os.environ.get(key) for key in _WORKER_ENV}
-            os.environ.update(_WORKER_ENV)
-            try:
+            with _worker_start():
                 pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(*setup, textures))
                 results = pool.map(_work, _clips(options))
-            finally:
-                for key, value in saved.items():
-                    os.environ.pop(key) if value is None else os.environ.__setitem__(key, value)
         else:
             writer = _Writer(_image_params(options))
             results = map(_ClipRenderer(*setup, writer=writer), _clips(options))

@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("stage 2 (quality head only)")
     g.add_argument("--quality-data", nargs="+", help="datasets whose quality labels stage 2 learns (default: --data)")
     g.add_argument("--quality-epochs", type=int, default=30)
+    g.add_argument("--quality-balance", action="store_true", help="weight the cross entropy by inverse class frequency (default: plain, as the paper)")
     g.add_argument("--quality-batch", type=int, default=16)
     g.add_argument("--quality-lr", type=float, default=1e-3)
     g.add_argument("--quality-images", type=int, default=0, help="at most this many training images (0: all; features are cached in memory)")

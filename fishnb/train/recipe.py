@@ -156,13 +156,17 @@ def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, log) 
         items = [items[i] for i in sorted(chosen)]
     cached = cache_features(yolo.model, items, args.imgsz, device=args.device, log=log)
     cache_seconds = time.perf_counter() - start
-    history = train_quality_head(head, cached, args.quality_epochs, args.quality_batch, args.quality_lr, seed=args.seed, device=args.device, log=log)
+    balance = getattr(args, "quality_balance", False)
+    history = train_quality_head(
+        head, cached, args.quality_epochs, args.quality_batch, args.quality_lr, seed=args.seed, device=args.device, balance=balance, log=log
+    )
     save_quality_head(head, quality_weights, history)
     return {
         "datasets": [str(folder) for folder in train_sets],
         "images": len(items),
         "input_size": args.imgsz,
         "epochs": args.quality_epochs,
+        "class_balanced": balance,
         "foreground_anchors": anchor_quality_counts(cached),
         "cache_seconds": round(cache_seconds, 1),
         "seconds": round(time.perf_counter() - start, 1),

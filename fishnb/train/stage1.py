@@ -31,7 +31,9 @@ def train_stage1(
     """Train; returns the path of the best checkpoint and the wall time in seconds.
 
     From scratch, or from the weights of an earlier stage-1 checkpoint
-    ``init`` (a new schedule: warm-up, decay, mosaic off at the end).
+    ``init`` (a new schedule: decay, mosaic off at the end; no warm-up by
+    default, since ultralytics' warm-up starts the biases at a learning rate
+    of 0.1, which throws trained weights away).
     ``overrides`` go to ultralytics' trainer unchanged (e.g. ``close_mosaic``,
     ``patience``, ``lr0``).  ``resume`` continues ``out/stage1/weights/last.pt``.
     """
@@ -42,6 +44,8 @@ def train_stage1(
         model.train(resume=True)
     else:
         model = YOLO(init if init is not None else f"yolo11{scale}-pose.yaml", task="pose")
+        if init is not None:
+            overrides.setdefault("warmup_epochs", 0)
         settings = dict(
             data=str(data_yaml),
             epochs=epochs,
@@ -53,7 +57,7 @@ def train_stage1(
             project=str(out.resolve()),  # ultralytics puts a relative project under its runs folder
             name="stage1",
             exist_ok=True,
-            pretrained=False,
+            pretrained=str(init) if init is not None else False,  # False would drop init's weights
             amp=False,
             plots=False,
             verbose=True,

@@ -91,19 +91,22 @@ def train_quality_head(
     weight_decay: float = 5e-4,
     seed: int = 0,
     device: str = "cpu",
+    balance: bool = False,
     log=print,
 ) -> list[dict]:
     """Train ``head.cv5`` alone on cached features; returns one record (loss, accuracy) per epoch.
 
     AdamW with a cosine-decaying learning rate; the loss is the mean cross
-    entropy over all labelled foreground anchors of a batch.
+    entropy over all labelled foreground anchors of a batch (the paper's), or
+    with ``balance`` each class weighted by ``n / (3 n_class)`` so that the
+    rarer ``low`` and ``high`` fish count as much as the many ``medium`` ones.
     """
     generator = torch.Generator().manual_seed(seed)
     branch = head.cv5.to(device)
     optimizer = torch.optim.AdamW(branch.parameters(), lr=lr, weight_decay=weight_decay)
     steps = epochs * -(-len(cached) // batch)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, max(steps, 1))
-    loss_fn = torch.nn.CrossEntropyLoss(ignore_index=-1)
+    loss_fn = torch.nn.CrossEntropyLoss(weight=class_weights(cached).to(device) if balance else None, ignore_index=-1)
     history = []
     for epoch in range(epochs):
         branch.train()
@@ -130,6 +133,13 @@ def train_quality_head(
         log(f"stage 2: epoch {epoch + 1}/{epochs} loss {record['loss']:.4f} anchor accuracy {record['anchor_accuracy']:.3f}")
     branch.eval()
     return history
+
+
+def class_weights(cached: list[CachedImage]) -> torch.Tensor:
+    """``n / (3 n_class)`` over the labelled foreground anchors (1 for a class that never occurs)."""
+    labels = torch.cat([c.quality for c in cached])
+    counts = torch.bincount(labels[labels >= 0], minlength=len(QUALITY_CLASSES)).float()
+    return torch.where(counts > 0, counts.sum() / (len(QUALITY_CLASSES) * counts.clamp(min=1)), torch.ones_like(counts))
 
 
 def save_quality_head(head: QualityPose, path: Path, history: list[dict]) -> None:

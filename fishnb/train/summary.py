@@ -55,7 +55,8 @@ def summary_markdown(summary: dict) -> str:
                        f"{sum(d['images'] for d in init['train_datasets'] or [])} training images): `{init['command']}`")
     if "stage2" in summary:
         s = summary["stage2"]
-        out.append(f"- stage 2: quality head only, {s['epochs']} epochs on {s['images']} un-augmented images at {s['input_size']} px, "
+        loss = "class-balanced cross entropy" if s.get("class_balanced") else "cross entropy"
+        out.append(f"- stage 2: quality head only ({loss}), {s['epochs']} epochs on {s['images']} un-augmented images at {s['input_size']} px, "
                    f"{s['seconds'] / 60:.1f} min; foreground anchors {s['foreground_anchors']}")
     if "export" in summary:
         out.append(f"- export: ONNX at {summary['export']['imgsz']} px, {summary['export']['bytes'] / 1e6:.1f} MB")
