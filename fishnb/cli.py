@@ -471,10 +471,23 @@ def _run_demo(args, timer: StageTimer) -> int:
         if f"{scene}_rmse_mm" in results:
             print(f"  {scene}, Qu+Di: length RMSE {results[f'{scene}_rmse_mm']:.2f} mm, bad matches {results[f'{scene}_bad_match_pct']:.1f} %, "
                   f"{results[f'{scene}_n_measured']:.0f} fish measured")
-    print(f"  growth ({results['model']}): L_inf {results['L_inf_mm']} mm, k {results['k_per_day']} per day")
+    print("  " + _growth_headline(results))
     if not args.timings:
         print(timer.report())
     return 0
+
+
+def _growth_headline(results: dict) -> str:
+    """One line on the growth fit of the demo's sessions, whichever model was chosen."""
+    span = f"{results['n_sessions']} sessions over {results['span_days']:.0f} days"
+    if results["model"] == "von_bertalanffy":
+        return (f"growth, von Bertalanffy ({span}): L_inf {results['L_inf_mm']:.1f} +- {results['L_inf_mm_sd']:.1f} mm, "
+                f"k {results['k_per_day']:.4f} +- {results['k_per_day_sd']:.4f} per day")
+    if results["model"] == "linear":
+        return (f"growth, linear ({span}): {results['linear_slope_mm_per_day']:.3f} +- {results['linear_slope_mm_per_day_sd']:.3f} mm per day"
+                " (too short a span or too few fish for a von Bertalanffy curve)")
+    reason = "; ".join(results.get("growth_warnings") or []) or "too few measured fish"
+    return f"growth ({span}): no curve fitted: {reason}"
 
 
 _COMMANDS = [_add_demo, _add_lengths, _add_detect, _add_calibrate, _add_synth, _add_measure, _add_ablate, _add_growth]

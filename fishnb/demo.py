@@ -90,6 +90,8 @@ def run_demo(out: str | Path = "fishnb-demo", model=None, growth_options: Growth
     _say("3/3 growth over the sample's sessions")
     analysis = demo_growth(out, detector, growth_options, timer)
     fit = growth_fit_dict(analysis)
-    results.update({key: fit.get(key) for key in ("model", "L_inf_mm", "L_inf_mm_sd", "k_per_day", "k_per_day_sd")})
+    results.update({key: fit.get(key) for key in ("model", "n_sessions", "span_days", "L_inf_mm", "L_inf_mm_sd", "k_per_day", "k_per_day_sd",
+                                                  "linear_slope_mm_per_day", "linear_slope_mm_per_day_sd")})
+    results["growth_warnings"] = fit.get("warnings", [])
     timer.write_json(out / "timings.json")
     return results
