@@ -7,6 +7,7 @@ images paired by file name.
 """
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -114,28 +115,40 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
     elif out is not None and out.exists():
         out.unlink()
     todo = [p for p in pairs if p.name not in done]
+    steps = enumerate(todo)
     if progress:
         from tqdm.auto import tqdm
 
-        todo = tqdm(todo, desc="measure", unit="pair", initial=len(pairs) - len(todo), total=len(pairs))
+        steps = tqdm(steps, desc="measure", unit="pair", initial=len(pairs) - len(todo), total=len(pairs))
     tables = []
-    for pair in todo:
-        with timer.stage("read"):
-            image_left, image_right = read_pair_images(pair, rig)
-        with timer.stage("detect"):
-            left, right = detector(pair.name, image_left, image_right, timer)
-        gray = (None, None)
-        if config.template_refinement:
-            with timer.stage("refine"):
-                gray = (to_gray(image_left), to_gray(image_right))
-        table = measure_pair(rig, left, right, *gray, config=config, timer=timer, pair=pair.name)
-        for position, column in enumerate(("session", "clip", "frame", "time_s"), start=1):
-            table.insert(position, column, getattr(pair, column))
-        if out is not None:
-            with timer.stage("write"):
-                out.parent.mkdir(parents=True, exist_ok=True)
-                table.to_csv(out, mode="a", header=not out.exists(), index=False)
-        tables.append(table)
+    # The next pair is decoded on a second thread while this one is measured (OpenCV releases the GIL);
+    # "read" is the time spent waiting for it.  A read error surfaces in order, after the pairs before it are written.
+    with ThreadPoolExecutor(1) as reader:
+        pending = None
+        for index, pair in steps:
+            pending = pending or reader.submit(read_pair_images, pair, rig)
+            with timer.stage("read"):
+                image_left, image_right = pending.result()
+            pending = reader.submit(read_pair_images, todo[index + 1], rig) if index + 1 < len(todo) else None
+            tables.append(_measure_one(rig, pair, image_left, image_right, detector, out, config, timer))
     if out is not None:
         return pd.read_csv(out, keep_default_na=True)
     return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+
+
+def _measure_one(rig, pair: StereoPair, image_left, image_right, detector, out: Path | None, config: PipelineConfig, timer: StageTimer) -> pd.DataFrame:
+    """Detect, match, refine, filter and triangulate one pair; append its rows to ``out``."""
+    with timer.stage("detect"):
+        left, right = detector(pair.name, image_left, image_right, timer)
+    gray = (None, None)
+    if config.template_refinement:
+        with timer.stage("refine"):
+            gray = (to_gray(image_left), to_gray(image_right))
+    table = measure_pair(rig, left, right, *gray, config=config, timer=timer, pair=pair.name)
+    for position, column in enumerate(("session", "clip", "frame", "time_s"), start=1):
+        table.insert(position, column, getattr(pair, column))
+    if out is not None:
+        with timer.stage("write"):
+            out.parent.mkdir(parents=True, exist_ok=True)
+            table.to_csv(out, mode="a", header=not out.exists(), index=False)
+    return table
