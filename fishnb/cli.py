@@ -421,27 +421,19 @@ def _add_ablate(sub, common):
 def _run_ablate(args, timer: StageTimer) -> int:
     import pandas as pd
 
-    from fishnb import plotting
-    from fishnb.evaluate import ABLATION_COLUMNS, ablate, detect_dataset, detection_boxes, quality_confusion
+    from fishnb.evaluate import ablate, ablation_text, detect_dataset, scene_confusion, write_ablation
 
-    args.out.mkdir(parents=True, exist_ok=True)
     summaries, measurements, confusions = [], [], []
     for folder in args.datasets:
         cache = detect_dataset(folder, _detector(args, folder), timer)
         rows, measured = ablate([cache], _pipeline_config(args), timer=timer)
         summaries.append(rows)
         measurements.append(measured)
-        confusions.append(quality_confusion(detection_boxes(cache), cache.truth).assign(scene=cache.scene))
-        pd.concat(summaries).to_csv(args.out / "ablation.csv", index=False, columns=[c for c in ABLATION_COLUMNS if c in rows])
-    ablation = pd.concat(summaries, ignore_index=True)
-    pd.concat(measurements, ignore_index=True).to_csv(args.out / "measurements.csv", index=False)
-    pd.concat(confusions).to_csv(args.out / "quality_confusion.csv")
-    for value, name in (("bad_match_pct", "bad_matches"), ("rmse_mm", "rmse")):
-        figure = plotting.ablation_table(ablation, value)
-        figure.savefig(args.out / f"ablation_{name}.png", bbox_inches="tight")
+        confusions.append(scene_confusion(cache))
+        # Everything so far is written after each dataset: an interrupted run keeps the datasets it finished.
+        write_ablation(args.out, pd.concat(summaries, ignore_index=True), pd.concat(measurements, ignore_index=True), pd.concat(confusions))
     timer.write_json(args.out / "timings.json")
-    with pd.option_context("display.width", 140):
-        print(ablation[["scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]].round(2).to_string(index=False))
+    print(ablation_text(pd.concat(summaries, ignore_index=True)))
     print(f"-> {args.out}/ablation.csv, measurements.csv, quality_confusion.csv, ablation_*.png, timings.json")
     return 0
 
@@ -450,7 +442,7 @@ def _add_demo(sub, common):
     p = sub.add_parser(
         "demo",
         parents=[common],
-        help="the whole pipeline on the embedded sample (about 2 minutes)",
+        help="the whole pipeline on the embedded sample (under a minute)",
         description="Lengths from stereo keypoints; detection, matching, refinement, filters and lengths in all 8 "
         "Qu/Te/Di combinations on both sample scenes, against the ground truth; growth over the sample's sessions.",
     )

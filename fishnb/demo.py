@@ -14,8 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from fishnb import plotting
-from fishnb.evaluate import ABLATION_COLUMNS, ablate, detect_dataset, detection_boxes, quality_confusion
+from fishnb.evaluate import ablate, ablation_text, detect_dataset, scene_confusion, write_ablation
 from fishnb.growth import GrowthOptions, analyse_growth, check_measurements, place_in_time
 from fishnb.growth.report import growth_fit_dict, summary_lines, write_growth_outputs
 from fishnb.lengths import measure_lengths, read_keypoints
@@ -49,15 +48,8 @@ def demo_ablation(out: Path, detector, timer: StageTimer) -> pd.DataFrame:
     """Detect the scene samples once, run all 8 combinations, write the tables and figures."""
     caches = [detect_dataset(SAMPLE / scene, detector, timer) for scene in SCENES]
     ablation, rows = ablate(caches, timer=timer)
-    folder = out / "ablation"
-    folder.mkdir(exist_ok=True)
-    ablation.to_csv(folder / "ablation.csv", index=False, columns=[c for c in ABLATION_COLUMNS if c in ablation])
-    rows.to_csv(folder / "measurements.csv", index=False)
-    pd.concat([quality_confusion(detection_boxes(c), c.truth).assign(scene=c.scene) for c in caches]).to_csv(folder / "quality_confusion.csv")
-    for value, name in (("bad_match_pct", "bad_matches"), ("rmse_mm", "rmse")):
-        plotting.ablation_table(ablation, value).savefig(folder / f"ablation_{name}.png", bbox_inches="tight")
-    with pd.option_context("display.width", 140):
-        print(ablation[["scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]].round(2).to_string(index=False))
+    write_ablation(out / "ablation", ablation, rows, pd.concat([scene_confusion(c) for c in caches]))
+    print(ablation_text(ablation))
     return ablation
 
 

@@ -200,6 +200,29 @@ def ablate(caches: list[DatasetCache], base_config: PipelineConfig | None = None
     return pd.DataFrame(summaries), pd.concat(tables, ignore_index=True)
 
 
+def scene_confusion(cache: DatasetCache) -> pd.DataFrame:
+    """The quality confusion of a cached dataset's detections, with its scene."""
+    return quality_confusion(detection_boxes(cache), cache.truth).assign(scene=cache.scene)
+
+
+def write_ablation(folder: Path, ablation: pd.DataFrame, measurements: pd.DataFrame, confusion: pd.DataFrame) -> None:
+    """``ablation.csv``, ``measurements.csv``, ``quality_confusion.csv`` and the two paper-style table figures."""
+    from fishnb import plotting
+
+    folder.mkdir(parents=True, exist_ok=True)
+    ablation.to_csv(folder / "ablation.csv", index=False, columns=[c for c in ABLATION_COLUMNS if c in ablation])
+    measurements.to_csv(folder / "measurements.csv", index=False)
+    confusion.to_csv(folder / "quality_confusion.csv")
+    for value, name in (("bad_match_pct", "bad_matches"), ("rmse_mm", "rmse")):
+        plotting.ablation_table(ablation, value).savefig(folder / f"ablation_{name}.png", bbox_inches="tight")
+
+
+def ablation_text(ablation: pd.DataFrame) -> str:
+    """The headline columns of an ablation table, for printing."""
+    with pd.option_context("display.width", 140):
+        return ablation[["scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]].round(2).to_string(index=False)
+
+
 def detection_boxes(cache: DatasetCache) -> pd.DataFrame:
     """Boxes and predicted quality of every detection of a cached dataset (for :func:`quality_confusion`)."""
     return pd.concat([detections_to_table(p.name, side, getattr(p, side)) for p in cache.pairs for side in ("left", "right")], ignore_index=True)

@@ -124,9 +124,8 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
     # The next pair is decoded on a second thread while this one is measured (OpenCV releases the GIL);
     # "read" is the time spent waiting for it.  A read error surfaces in order, after the pairs before it are written.
     with ThreadPoolExecutor(1) as reader:
-        pending = None
+        pending = reader.submit(read_pair_images, todo[0], rig) if todo else None
         for index, pair in steps:
-            pending = pending or reader.submit(read_pair_images, pair, rig)
             with timer.stage("read"):
                 image_left, image_right = pending.result()
             pending = reader.submit(read_pair_images, todo[index + 1], rig) if index + 1 < len(todo) else None

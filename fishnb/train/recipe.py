@@ -156,9 +156,8 @@ def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, log) 
         items = [items[i] for i in sorted(chosen)]
     cached = cache_features(yolo.model, items, args.imgsz, device=args.device, log=log)
     cache_seconds = time.perf_counter() - start
-    balance = getattr(args, "quality_balance", False)
     history = train_quality_head(
-        head, cached, args.quality_epochs, args.quality_batch, args.quality_lr, seed=args.seed, device=args.device, balance=balance, log=log
+        head, cached, args.quality_epochs, args.quality_batch, args.quality_lr, seed=args.seed, device=args.device, balance=args.quality_balance, log=log
     )
     save_quality_head(head, quality_weights, history)
     return {
@@ -166,7 +165,7 @@ def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, log) 
         "images": len(items),
         "input_size": args.imgsz,
         "epochs": args.quality_epochs,
-        "class_balanced": balance,
+        "class_balanced": args.quality_balance,
         "foreground_anchors": anchor_quality_counts(cached),
         "cache_seconds": round(cache_seconds, 1),
         "seconds": round(time.perf_counter() - start, 1),
