@@ -1,6 +1,7 @@
 """Stereo pipeline speed on the embedded sample: refinement vs its naive reference, pairs per second end to end."""
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ def refinement_speedup(folder: Path, n_fish: int) -> dict:
     pair = find_pairs(folder)[0]
     gray = tuple(to_gray(image) for image in read_pair_images(pair, rig))
     left, right = OracleDetector(read_truth(folder / "truth.csv"), 2.0)(pair.name)
-    config = PipelineConfig(template_refinement=True)
+    config = PipelineConfig(template_refinement=True, curve_search=False)  # the paper's band search
     matches = match(rig, left, right, config)
     uv_left, uv_right = left.keypoints_px[matches.left][:n_fish], right.keypoints_px[matches.right][:n_fish]
     curves, valid = keypoint_curves(rig, uv_left, config)
@@ -50,10 +51,17 @@ def refinement_speedup(folder: Path, n_fish: int) -> dict:
     }
 
 
-def pipeline_speed(folders: list[Path], components: str) -> dict:
-    """Pairs per second with the shipped model, after one warm-up pair (compilation excluded)."""
-    detector = OnnxDetector()
-    config = PipelineConfig().with_components(components)
+NETWORK_STAGES = ("network", "keypoints network")
+
+
+def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = True) -> dict:
+    """Pairs per second with the shipped models, after one warm-up pair (compilation excluded).
+
+    The non-network share counts everything but the two networks' onnxruntime calls
+    (the detector's and, with [Kp], the keypoint stage's).
+    """
+    detector = OnnxDetector(keypoint_model=None if keypoint_stage else False)
+    config = replace(PipelineConfig().with_components(components), keypoint_stage=keypoint_stage)
     timer, n_pairs, wall = StageTimer(), 0, 0.0
     for folder in folders:
         rig = load_rig(folder / "rig.json")
@@ -63,10 +71,14 @@ def pipeline_speed(folders: list[Path], components: str) -> dict:
         measure_pairs(rig, pairs, detector, config=config, timer=timer, progress=False)
         wall += time.perf_counter() - start
         n_pairs += len(pairs)
-    network = timer.seconds.get("network", 0.0)
-    key = components.replace(",", "_")
+    network = sum(timer.seconds.get(stage, 0.0) for stage in NETWORK_STAGES)
+    key = config.components.replace(",", "_")
     results = {f"pipeline_{key}_pairs_per_s": n_pairs / wall, f"pipeline_{key}_non_network_share": 1.0 - network / wall}
-    results.update({f"pipeline_{key}_{name}_s_per_pair": s / n_pairs for name, s in timer.seconds.items()})
+    results.update({f"pipeline_{key}_{name.replace(' ', '_')}_s_per_pair": s / n_pairs for name, s in timer.seconds.items()})
+    if keypoint_stage and timer.calls.get("keypoints network"):
+        fish = timer.calls.get("keypoints fish", 0)
+        results["keypoints_fish_per_pair"] = fish / n_pairs
+        results["keypoints_ms_per_fish"] = 1e3 * (timer.seconds["keypoints crop"] + timer.seconds["keypoints network"]) / max(fish, 1)
     return results
 
 
@@ -74,9 +86,12 @@ def run(quick: bool = False) -> dict:
     folders = sample_datasets()
     results = refinement_speedup(folders[0], n_fish=4 if quick else 20)
     default = pipeline_speed(folders, "Qu,Di")
+    without = pipeline_speed(folders, "Qu,Di", keypoint_stage=False)
     results.update(default)
-    results["pipeline_pairs_per_s"] = default["pipeline_Qu_Di_pairs_per_s"]
-    results["pipeline_non_network_share"] = default["pipeline_Qu_Di_non_network_share"]
+    results.update(without)
+    results["pipeline_pairs_per_s"] = default["pipeline_Kp_Qu_Di_pairs_per_s"]
+    results["pipeline_non_network_share"] = default["pipeline_Kp_Qu_Di_non_network_share"]
+    results["pipeline_pairs_per_s_without_kp"] = without["pipeline_Qu_Di_pairs_per_s"]
     if not quick:
         results.update(pipeline_speed(folders, "Qu,Te,Di"))
     return results

@@ -106,15 +106,20 @@ def _add_detect(sub, common):
     p.add_argument("--iou", type=float, default=0.7, help="NMS IoU threshold (default %(default)s)")
     p.add_argument("--batch", type=int, default=2, help="images per network call (default %(default)s: one stereo pair)")
     p.add_argument("--without-quality", action="store_true", help="run a model that has no quality head (quality 'unknown')")
+    _add_keypoint_model_option(p)
     p.set_defaults(run=_run_detect)
 
 
 def _run_detect(args, timer: StageTimer) -> int:
     from fishnb.detect import detect, load_detector
+    from fishnb.detect.topdown import load_keypoint_model
 
     with timer.stage("load model"):
         model = load_detector(args.model, allow_without_quality=args.without_quality)
-    table = detect(model, args.images, conf=args.conf, iou=args.iou, batch_size=args.batch, timer=timer, progress=len(args.images) > 4)
+        keypoint_model = _keypoint_model(args)
+        keypoint_model = load_keypoint_model(keypoint_model) if keypoint_model is not False else None
+    table = detect(model, args.images, conf=args.conf, iou=args.iou, batch_size=args.batch, timer=timer, progress=len(args.images) > 4,
+                   keypoint_model=keypoint_model)
     with timer.stage("write"):
         _write_table(table, args.out)
     mix = ", ".join(f"{quality} {n}" for quality, n in table["quality"].value_counts().items())
@@ -318,10 +323,22 @@ def _add_detector_options(p):
     source.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx)")
     source.add_argument("--oracle-noise-px", type=float, metavar="SIGMA", default=None,
                         help="instead of the network, ground-truth keypoints (truth.csv) with Gaussian noise of SIGMA px")
+    _add_keypoint_model_option(p)
     p.add_argument("--conf", type=float, default=0.25, help="minimum detection score (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the oracle's noise (default %(default)s)")
     p.add_argument("--max-reprojection-px", type=float, default=None, metavar="PX",
                    help="also drop matches whose keypoints miss each other by more than PX (RMS reprojection; default: off, as the paper)")
+
+
+def _add_keypoint_model_option(p):
+    p.add_argument("--keypoint-model", default=None, metavar="ONNX|none",
+                   help="the keypoint stage [Kp] that finds each fish's keypoints again at full resolution (default: the shipped "
+                        "data/models/fishnb-keypoints.onnx; 'none': the detector's own keypoints)")
+
+
+def _keypoint_model(args):
+    """The ``--keypoint-model`` value as :class:`fishnb.stereo.run.OnnxDetector` takes it (``False``: none)."""
+    return False if str(args.keypoint_model).lower() == "none" else args.keypoint_model
 
 
 def _pipeline_config(args, components: str | None = None):
@@ -330,14 +347,14 @@ def _pipeline_config(args, components: str | None = None):
     from fishnb.stereo.config import PipelineConfig
 
     config = PipelineConfig() if components is None else PipelineConfig().with_components(components)
-    return replace(config, max_reprojection_px=args.max_reprojection_px)
+    return replace(config, max_reprojection_px=args.max_reprojection_px, keypoint_stage=_keypoint_model(args) is not False)
 
 
 def _detector(args, folder: Path | None):
     from fishnb.stereo.run import OnnxDetector
 
     if args.oracle_noise_px is None:
-        return OnnxDetector(args.model, conf=args.conf)
+        return OnnxDetector(args.model, conf=args.conf, keypoint_model=_keypoint_model(args))
     from fishnb.detect.oracle import OracleDetector
     from fishnb.evaluate import read_truth
 
@@ -408,9 +425,10 @@ def _add_ablate(sub, common):
     p = sub.add_parser(
         "ablate",
         parents=[common],
-        help="the paper's ablation: all 8 combinations of Qu, Te, Di per scene",
+        help="the paper's ablation: all 8 combinations of Qu, Te, Di per scene, without and with Kp",
         description="Run all 8 on/off combinations of the quality filter (Qu), template refinement (Te) and the "
-        "direction filter (Di) on synthetic datasets and compare bad matches and length RMSE with the ground truth.",
+        "direction filter (Di), each without and with the keypoint stage (Kp), on synthetic datasets and compare "
+        "bad matches and length RMSE with the ground truth.",
     )
     p.add_argument("datasets", nargs="+", type=Path, help="dataset folders in the synthetic layout (scene from meta.json)")
     _add_detector_options(p)
@@ -448,6 +466,7 @@ def _add_demo(sub, common):
     )
     p.add_argument("--out", type=Path, default=Path("fishnb-demo"), help="output folder (default %(default)s)")
     p.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped one)")
+    _add_keypoint_model_option(p)
     p.set_defaults(run=_run_demo)
 
 
@@ -457,7 +476,7 @@ def _run_demo(args, timer: StageTimer) -> int:
     from fishnb.demo import run_demo
 
     start = time.perf_counter()
-    results = run_demo(args.out, args.model, timer=timer)
+    results = run_demo(args.out, args.model, timer=timer, keypoint_model=_keypoint_model(args))
     print(f"\n== fishnb demo done in {time.perf_counter() - start:.0f} s -> {args.out}/")
     for scene in ("noBG", "wBG"):
         if f"{scene}_rmse_mm" in results:

@@ -67,17 +67,18 @@ def demo_growth(out: Path, detector, options: GrowthOptions, timer: StageTimer):
     return analysis
 
 
-def run_demo(out: str | Path = "fishnb-demo", model=None, growth_options: GrowthOptions = GrowthOptions(), timer: StageTimer | None = None) -> dict:
-    """Run the demo into ``out``; returns the headline numbers."""
+def run_demo(out: str | Path = "fishnb-demo", model=None, growth_options: GrowthOptions = GrowthOptions(), timer: StageTimer | None = None,
+             keypoint_model=None) -> dict:
+    """Run the demo into ``out``; returns the headline numbers (``keypoint_model`` as :class:`OnnxDetector` takes it)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     timer = timer or StageTimer()
     _say("1/3 lengths from stereo keypoints (data/sample/keypoints.csv)")
     results = demo_lengths(out, timer)
-    detector = OnnxDetector(model)
+    detector = OnnxDetector(model, keypoint_model=keypoint_model)
     _say("2/3 detect, match, refine, filter, triangulate: the 8 Qu/Te/Di combinations on both scenes")
     ablation = demo_ablation(out, detector, timer)
-    default = ablation[ablation.Qu & ~ablation.Te & ablation.Di].set_index("scene")
+    default = ablation[(ablation.Kp == PipelineConfig.keypoint_stage) & ablation.Qu & ~ablation.Te & ablation.Di].set_index("scene")
     results.update({f"{scene}_{key}": float(default.loc[scene, key]) for scene in default.index for key in ("rmse_mm", "bad_match_pct", "n_measured")})
     _say("3/3 growth over the sample's sessions")
     analysis = demo_growth(out, detector, growth_options, timer)

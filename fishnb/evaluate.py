@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
+from fishnb.detect.topdown import refine_detections
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import QUALITY_CLASSES
 from fishnb.rig import load_rig
@@ -113,13 +114,14 @@ def quality_confusion(detections: pd.DataFrame, truth: pd.DataFrame) -> pd.DataF
     return counts / counts.sum(axis=0).replace(0, np.nan)
 
 
-ABLATION_COLUMNS = ("scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured", "n_matched", "n_unmapped_predictions", "mean_error_mm", "median_abs_error_mm", "n_pairs")
+ABLATION_COLUMNS = ("scene", "Kp", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured", "n_matched", "n_unmapped_predictions", "mean_error_mm", "median_abs_error_mm", "n_pairs")
 
 
-def _configs(base):
-    """The 8 on/off combinations of Qu, Te, Di in the paper's table order."""
+def _configs(base, keypoint_stage=(False,)):
+    """The 8 on/off combinations of Qu, Te, Di in the paper's table order, for each setting of [Kp]."""
     order = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 1)]
-    return [replace(base, quality_filter=bool(q), template_refinement=bool(t), direction_filter=bool(d)) for q, t, d in order]
+    return [replace(base, keypoint_stage=kp, quality_filter=bool(q), template_refinement=bool(t), direction_filter=bool(d))
+            for kp in keypoint_stage for q, t, d in order]
 
 
 def detections_to_table(pair: str, side: str, detections) -> pd.DataFrame:
@@ -134,13 +136,19 @@ def detections_to_table(pair: str, side: str, detections) -> pd.DataFrame:
 
 
 class PairCache(NamedTuple):
-    """What the ablation reuses for one pair: its detections and grey images."""
+    """What the ablation reuses for one pair: its detections (without and with [Kp]) and grey images."""
 
     name: str
     left: object
     right: object
     gray_left: np.ndarray
     gray_right: np.ndarray
+    left_kp: object = None
+    right_kp: object = None
+
+    def detections(self, keypoint_stage: bool):
+        """``(left, right)`` detections with the keypoint stage's keypoints where asked and available."""
+        return (self.left_kp, self.right_kp) if keypoint_stage and self.left_kp is not None else (self.left, self.right)
 
 
 class DatasetCache(NamedTuple):
@@ -171,8 +179,12 @@ def detect_dataset(folder, detector, timer: StageTimer | None = None, progress: 
             image_left, image_right = read_pair_images(pair, rig)
             gray = to_gray(image_left), to_gray(image_right)
         with timer.stage("detect"):
-            left, right = detector(pair.name, image_left, image_right, timer)
-        cached.append(PairCache(pair.name, left, right, *gray))
+            left, right = detector(pair.name, image_left, image_right, timer, keypoints=False)
+        refined = (None, None)
+        if detector.keypoint_model is not None:
+            with timer.stage("keypoints"):
+                refined = refine_detections(detector.keypoint_model, [image_left, image_right], [left, right], timer)
+        cached.append(PairCache(pair.name, left, right, *gray, *refined))
     return DatasetCache(scene, rig, truth, cached)
 
 
@@ -180,7 +192,7 @@ def run_config(cache: DatasetCache, config: PipelineConfig, timer: StageTimer | 
     """Measure every cached pair with ``config`` and annotate the rows against the ground truth."""
     timer = timer or StageTimer()
     tables = [
-        measure_pair(cache.rig, p.left, p.right, p.gray_left, p.gray_right, config=config, timer=timer, pair=p.name)
+        measure_pair(cache.rig, *p.detections(config.keypoint_stage), p.gray_left, p.gray_right, config=config, timer=timer, pair=p.name)
         for p in cache.pairs
     ]
     table = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
@@ -188,14 +200,16 @@ def run_config(cache: DatasetCache, config: PipelineConfig, timer: StageTimer | 
 
 
 def ablate(caches: list[DatasetCache], base_config: PipelineConfig | None = None, timer: StageTimer | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """All 8 Qu/Te/Di combinations per dataset: ``(one summary row each, all annotated measurement rows)``."""
+    """All 8 Qu/Te/Di combinations per dataset, without and with [Kp] where the detector has it:
+    ``(one summary row each, all annotated measurement rows)``."""
     base_config = base_config or PipelineConfig()
     summaries, tables = [], []
     for cache in caches:
-        for config in _configs(base_config):
+        with_kp = any(p.left_kp is not None for p in cache.pairs)
+        for config in _configs(base_config, (False, True) if with_kp else (False,)):
             annotated = run_config(cache, config, timer)
             numbers = summary(annotated)
-            summaries.append({"scene": cache.scene, "Qu": config.quality_filter, "Te": config.template_refinement, "Di": config.direction_filter, **numbers, "n_pairs": len(cache.pairs)})
+            summaries.append({"scene": cache.scene, "Kp": config.keypoint_stage, "Qu": config.quality_filter, "Te": config.template_refinement, "Di": config.direction_filter, **numbers, "n_pairs": len(cache.pairs)})
             tables.append(annotated)
     return pd.DataFrame(summaries), pd.concat(tables, ignore_index=True)
 
@@ -220,7 +234,7 @@ def write_ablation(folder: Path, ablation: pd.DataFrame, measurements: pd.DataFr
 def ablation_text(ablation: pd.DataFrame) -> str:
     """The headline columns of an ablation table, for printing."""
     with pd.option_context("display.width", 140):
-        return ablation[["scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]].round(2).to_string(index=False)
+        return ablation[[c for c in ("scene", "Kp", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured") if c in ablation]].round(2).to_string(index=False)
 
 
 def detection_boxes(cache: DatasetCache) -> pd.DataFrame:

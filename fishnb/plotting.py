@@ -367,19 +367,56 @@ def plot_quality_confusion(matrix, title: str = "normalised per predicted class"
     fig.tight_layout()
     return fig
 
+
+def plot_learning_curves(detector=None, keypoints=None):
+    """Held-out curves per epoch: the detector's recall and mAP50 on validation crops (ultralytics' ``results.csv``)
+    and the keypoint stage's median error of ``high`` fish and head-tail order (its ``history.json``)."""
+    panels = [p for p in (detector, keypoints) if p is not None]
+    fig, axes = plt.subplots(1, max(len(panels), 1), figsize=(5.0 * max(len(panels), 1), 3.4), squeeze=False)
+    axes = list(axes[0])
+    if detector is not None:
+        ax = axes.pop(0)
+        for column, label in (("metrics/recall(B)", "box recall"), ("metrics/mAP50(B)", "box mAP50"), ("metrics/mAP50(P)", "pose mAP50")):
+            if column in detector:
+                ax.plot(detector["epoch"], detector[column], marker=".", label=label)
+        ax.set_xlabel("epoch")
+        ax.set_ylim(0, 1)
+        ax.set_title("detector, held-out crops", fontsize=9)
+        ax.legend(fontsize=8)
+    if keypoints is not None:
+        ax = axes.pop(0)
+        ax.plot(keypoints["epoch"], keypoints["median_error_px_high"], marker=".", color="tab:red", label="median error, high fish")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("px (full resolution)")
+        ax.set_yscale("log")
+        twin = ax.twinx()
+        twin.plot(keypoints["epoch"], 100 * keypoints["head_tail_right_high"], marker=".", color="tab:green", label="head-tail right")
+        twin.set_ylabel("head-tail order right (%)")
+        ax.set_title("keypoint stage, held-out fish", fontsize=9)
+        ax.legend(handles=ax.get_lines() + twin.get_lines(), fontsize=8)
+    fig.tight_layout()
+    return fig
+
 # ---------------------------------------------------------------- stereo
 
 
+def _factors(ablation) -> list[str]:
+    """The on/off factors an ablation table has, in display order."""
+    return [c for c in ("Kp", "Qu", "Te", "Di") if c in ablation]
+
+
 def ablation_table(ablation, value: str = "rmse_mm"):
-    """The paper's Tables 2/3 as a figure: one row per Qu/Te/Di combination, one column per scene, best in bold."""
+    """The paper's Tables 2/3 as a figure: one row per Kp/Qu/Te/Di combination, one column per scene, best in bold."""
     label = {"rmse_mm": "length RMSE (mm)", "bad_match_pct": "bad matches (%)", "n_measured": "fish measured"}.get(value, value)
     scenes = list(dict.fromkeys(ablation["scene"]))
-    combos = ablation.drop_duplicates(["Qu", "Te", "Di"])[["Qu", "Te", "Di"]].to_numpy()
+    factors = _factors(ablation)
+    combos = ablation.drop_duplicates(factors)[factors].to_numpy()
     cells, bold = [], []
-    for qu, te, di in combos:
-        row = ["X" if qu else "", "X" if te else "", "X" if di else ""]
+    for combo in combos:
+        row = ["X" if on else "" for on in combo]
+        same = np.all(ablation[factors].to_numpy() == combo, axis=1)
         for scene in scenes:
-            hit = ablation[(ablation.scene == scene) & (ablation.Qu == qu) & (ablation.Te == te) & (ablation.Di == di)]
+            hit = ablation[same & (ablation.scene == scene).to_numpy()]
             number = hit[value].iloc[0] if len(hit) else np.nan
             row.append("-" if not np.isfinite(number) else f"{number:.2f}")
         cells.append(row)
@@ -387,13 +424,13 @@ def ablation_table(ablation, value: str = "rmse_mm"):
         values = ablation[ablation.scene == scene][value].to_numpy(float)
         best = np.nanargmin(values) if value != "n_measured" and np.isfinite(values).any() else None
         bold.append(best)
-    fig, ax = plt.subplots(figsize=(2.2 + 1.4 * len(scenes), 0.45 * len(cells) + 1.0))
+    fig, ax = plt.subplots(figsize=(1.0 + 0.6 * len(factors) + 1.4 * len(scenes), 0.45 * len(cells) + 1.0))
     ax.axis("off")
-    table = ax.table(cellText=cells, colLabels=["Qu", "Te", "Di", *scenes], loc="center", cellLoc="center")
+    table = ax.table(cellText=cells, colLabels=[*factors, *scenes], loc="center", cellLoc="center")
     table.scale(1, 1.3)
     for k, best in enumerate(bold):
         if best is not None:
-            table[best + 1, 3 + k].set_text_props(fontweight="bold")
+            table[best + 1, len(factors) + k].set_text_props(fontweight="bold")
     ax.set_title(label)
     fig.tight_layout()
     return fig
@@ -401,7 +438,8 @@ def ablation_table(ablation, value: str = "rmse_mm"):
 
 def ablation_bars(ablation, values=("bad_match_pct", "rmse_mm", "n_measured")):
     """Grouped bars of the ablation per scene, one panel per number."""
-    names = ["+".join(c for c, on in zip(("Qu", "Te", "Di"), flags) if on) or "none" for flags in ablation[["Qu", "Te", "Di"]].to_numpy()]
+    factors = _factors(ablation)
+    names = ["+".join(c for c, on in zip(factors, flags) if on) or "none" for flags in ablation[factors].to_numpy()]
     ablation = ablation.assign(config=names)
     scenes = list(dict.fromkeys(ablation["scene"]))
     configs = list(dict.fromkeys(names))

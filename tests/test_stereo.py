@@ -9,7 +9,7 @@ from fishnb.evaluate import annotate, read_truth, summary
 from fishnb.rig import load_rig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.filters import drop_reasons
-from fishnb.stereo.matching import greedy_assignment, keypoint_cost, match, matching_costs, size_cost
+from fishnb.stereo.matching import global_assignment, greedy_assignment, keypoint_cost, match, matching_costs, size_cost
 from fishnb.stereo.pipeline import keypoint_curves
 from fishnb.stereo.refine import band_mask, band_mask_naive, refine_keypoint, refine_keypoints, to_gray
 from fishnb.stereo.run import find_pairs, measure_pairs, read_pair_images
@@ -32,6 +32,18 @@ def _detections(rig, points, side):
     boxes = np.concatenate([low - pad, high + pad], axis=1)
     n = len(points)
     return Detections(boxes, np.ones(n), np.zeros(n, int), uv, np.ones((n, 5)), np.tile([0.0, 0.0, 1.0], (n, 1)))
+
+
+FIELDS = ("boxes_px", "scores", "classes", "keypoints_px", "keypoint_conf", "quality_prob")
+
+
+def _subset(detections, index):
+    """Some detections, in the given order (copies)."""
+    return Detections(*(np.array(getattr(detections, f))[index] for f in FIELDS))
+
+
+def _stacked(first, second):
+    return Detections(*(np.concatenate([getattr(first, f), getattr(second, f)]) for f in FIELDS))
 
 
 def test_cost_terms_follow_the_paper():
@@ -59,7 +71,7 @@ def test_perfect_detections_match_correctly_and_the_cap_rejects_far_pairs():
     points, _ = random_fish_in_view(rig, np.random.default_rng(1), 25)
     left, right = _detections(rig, points, "left"), _detections(rig, points, "right")
     order = np.random.default_rng(2).permutation(25)
-    right = Detections(*(np.asarray(a)[order] for a in (right.boxes_px, right.scores, right.classes, right.keypoints_px, right.keypoint_conf, right.quality_prob)))
+    right = _subset(right, order)
     matches = match(rig, left, right)
     assert len(matches.left) == 25
     assert np.array_equal(order[matches.right], matches.left)
@@ -70,6 +82,65 @@ def test_perfect_detections_match_correctly_and_the_cap_rejects_far_pairs():
     costs = matching_costs(rig, left, shifted)
     far = costs.epipolar_px >= 150
     assert np.all(np.isinf(costs.total[far])) and far.any()
+
+
+def test_global_assignment_finds_the_most_pairs_then_the_cheapest():
+    cost = np.array([[0.1, 0.2], [0.15, np.inf]])
+    assert list(zip(*greedy_assignment(cost))) == [(0, 0)]  # the cheapest pair first leaves row 1 without a partner
+    assert list(zip(*global_assignment(cost))) == [(0, 1), (1, 0)]
+    assert list(zip(*global_assignment(cost, max_cost=0.12))) == [(0, 0)]
+    square = np.array([[0.1, 0.3], [0.2, 0.5]])  # both pairings have two pairs: 0.1 + 0.5 > 0.3 + 0.2
+    assert list(zip(*global_assignment(square))) == [(0, 1), (1, 0)]
+    assert len(global_assignment(np.full((3, 2), np.inf))[0]) == 0 and len(global_assignment(np.zeros((0, 4)))[0]) == 0
+
+
+def test_keypoint_matching_rejects_a_stranger_that_the_paper_accepts():
+    """A fish seen only in the left image, and in the right a stranger 60 px off its epipolar curves (within the 150 px cap)."""
+    rig = rig_from_seed(5)
+    points, _ = random_fish_in_view(rig, np.random.default_rng(1), 2)
+    left, right = _detections(rig, points, "left"), _detections(rig, points, "right")
+    shifted = Detections(right.boxes_px + [0, 60, 0, 60], right.scores, right.classes, right.keypoints_px + [0, 60], right.keypoint_conf, right.quality_prob)
+    right = _subset(_stacked(right, shifted), [1, 2])  # fish 1, then fish 0 moved 60 px down
+    paper = match(rig, left, right, PipelineConfig(matching="paper"))
+    assert sorted(zip(paper.left, paper.right)) == [(0, 1), (1, 0)]  # fish 0 takes the stranger
+    assert 20 < paper.epipolar_px[np.argmax(paper.left == 0)] < 150
+    matches = match(rig, left, right, PipelineConfig())
+    assert list(zip(matches.left, matches.right)) == [(1, 0)]
+    costs = matching_costs(rig, left, right, PipelineConfig())
+    assert costs.keypoint_epipolar_px[0, 1] == pytest.approx(60, abs=5) and np.isinf(costs.total[0, 1])
+
+
+def test_keypoint_matching_handles_missing_keypoints():
+    rig = rig_from_seed(5)
+    points, _ = random_fish_in_view(rig, np.random.default_rng(1), 25)
+    left, right = (_subset(_detections(rig, points, side), slice(None)) for side in ("left", "right"))  # writable copies
+    rng = np.random.default_rng(3)
+    for detections in (left, right):
+        detections.keypoints_px[rng.random(detections.keypoints_px.shape[:2]) < 0.3] = np.nan
+    left.keypoints_px[0] = np.nan  # no keypoint at all: the box centre stands in
+    right.keypoints_px[1, 1:] = np.nan  # one keypoint: no pattern (Lk), still an epipolar distance
+    order = rng.permutation(25)
+    right = _subset(right, order)
+    matches = match(rig, left, right, PipelineConfig())
+    assert len(matches.left) == 25 and np.array_equal(order[matches.right], matches.left)
+    assert np.all(np.isfinite(matches.cost))
+    assert np.isnan(matches.keypoint_epipolar_px[matches.left == 0]).all() and np.nanmax(matches.keypoint_epipolar_px) < 1.0
+    # Lk over the shared keypoints, scaled to all five: the paper's value on the pattern without the missing ones.
+    boxes = np.array([[0.0, 0.0, 100.0, 40.0]])
+    pattern = np.array([[[0.0, 0.0], [10, 0], [20, 0], [30, 0], [40, 0]]])
+    moved = pattern.copy()
+    moved[0, 0] += [8.0, 0.0]
+    moved[0, 4] = np.nan
+    expected = 5 / 4 * (6.0 + 3 * 2.0) / 140.0  # centred on the four shared keypoints: 8 * 3/4 once, 8/4 three times
+    assert keypoint_cost(boxes, pattern, boxes, moved)[0, 0] == pytest.approx(expected)
+    assert np.isnan(keypoint_cost(boxes, pattern, boxes, np.where(np.arange(5)[None, :, None] > 0, np.nan, pattern))[0, 0])
+
+
+def test_unknown_matching_is_refused():
+    rig = rig_from_seed(5)
+    points, _ = random_fish_in_view(rig, np.random.default_rng(1), 2)
+    with pytest.raises(ValueError, match="matching must be one of"):
+        matching_costs(rig, _detections(rig, points, "left"), _detections(rig, points, "right"), PipelineConfig(matching="greedy"))
 
 
 def test_refinement_recovers_a_known_shift_to_subpixel():
@@ -97,7 +168,7 @@ def test_fast_band_mask_gives_identical_refinement_to_the_naive_reference(datase
     pair = find_pairs(dataset)[0]
     image_left, image_right = read_pair_images(pair, rig)
     left, right = OracleDetector(truth, 2.0)(pair.name)
-    config = PipelineConfig(template_refinement=True)
+    config = PipelineConfig(template_refinement=True, curve_search=False)  # the band search, which the masks serve
     matches = match(rig, left, right, config)
     uv_left, uv_right = left.keypoints_px[matches.left], right.keypoints_px[matches.right]
     curves, valid = keypoint_curves(rig, uv_left, config)
@@ -147,7 +218,7 @@ def test_measure_writes_as_it_goes_and_resumes(dataset, tmp_path):
     first = measure_pairs(rig, pairs[:1], detector, out, progress=False)
     assert set(first["pair"]) == {pairs[0].name}
     calls = []
-    counting = lambda name, *a: calls.append(name) or detector(name, *a)
+    counting = lambda name, *a, **options: calls.append(name) or detector(name, *a, **options)
     everything = measure_pairs(rig, pairs, counting, out, progress=False)
     assert calls == [p.name for p in pairs[1:]]
     assert sorted(set(everything["pair"])) == sorted(p.name for p in pairs)

@@ -44,9 +44,10 @@ def test_ablate_writes_the_eight_combinations_per_scene(datasets, tmp_path):
     out = tmp_path / "abl"
     assert main(["ablate", *map(str, datasets), "--oracle-noise-px", "1", "--out", str(out)]) == 0
     table = pd.read_csv(out / "ablation.csv")
-    assert list(table.columns[:7]) == ["scene", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]
+    assert list(table.columns[:8]) == ["scene", "Kp", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured"]
     assert sorted(table["scene"].unique()) == ["noBG", "wBG"]
-    assert len(table) == 16 and not table.duplicated(["scene", "Qu", "Te", "Di"]).any()
+    # The oracle has no keypoint stage: the Kp rows are those without it only.
+    assert len(table) == 16 and not table.duplicated(["scene", "Qu", "Te", "Di"]).any() and not table["Kp"].any()
     # Filters only remove fish.
     for scene, part in table.groupby("scene"):
         none = part[~part.Qu & ~part.Te & ~part.Di]["n_measured"].iloc[0]

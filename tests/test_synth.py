@@ -178,6 +178,15 @@ def test_seed_reproduces_and_differs(tmp_path):
     assert (a / "images/left/s00_c0000_f00.jpg").read_bytes() != (c / "images/left/s00_c0000_f00.jpg").read_bytes()
 
 
+def test_the_plain_scene_records_no_blur(tmp_path):
+    synthesize(tmp_path, SynthOptions(scene="plain", pairs=1, seed=5, fish=(6, 8)), size=(306, 256), progress=False)
+    truth = pd.read_csv(tmp_path / "truth.csv")
+    blur = truth[["blur_px_left", "blur_px_right", "defocus_px_left", "defocus_px_right"]].to_numpy(float)
+    assert len(truth) and np.all(np.nan_to_num(blur) == 0)
+    pair = json.loads((tmp_path / "meta.json").read_text())["pairs"][0]
+    assert pair["exposure_ms"] == 0 and pair["f_number"] is None and pair["haze_per_mm"] == 0  # a pinhole: JSON has no infinity
+
+
 def test_ultralytics_label_checker_accepts_the_dataset(dataset):
     utils = pytest.importorskip("ultralytics.data.utils", reason="ultralytics is not installed (it lives in the training environment)")
     out, _, _ = dataset

@@ -185,3 +185,18 @@ def test_population_follows_von_bertalanffy_within_limits():
     assert np.all(np.diff(lengths, axis=1) > 0)
     assert np.median(table.k_per_day) == pytest.approx(GrowthModel().k_per_day, rel=0.1)
     assert von_bertalanffy(10.0, 70.0, 0.02, 10.0) == 0.0
+
+
+def test_the_plain_scene_is_flat_sharp_and_noiseless(rig):
+    """Scene ``plain``: no props, flat walls, no surface, haze, caustics or vignetting, no blur of any kind, no sensor noise."""
+    bank = TextureBank(0, texel_mm=0.35 * 4, size=400)
+    tank = random_tank(np.random.default_rng(2), rig, "plain", bank)
+    assert tank.props.count == 0 and tank.lighting.haze_per_mm == 0 and tank.lighting.caustics == 0
+    view = render.make_view(rig, "left")
+    assert np.all(render.defocus_sigma_px(view, np.array([40.0, 200.0, 450.0]), tank.optics) == 0)
+    assert tank.optics.exposure_ms == 0  # fish do not move during the exposure: no motion blur
+    static = render.render_static(tank, view, np.zeros((0, 2)), np.zeros(0, bool), np.random.default_rng(0))
+    _, counts = np.unique(static.image.reshape(-1, 3), axis=0, return_counts=True)
+    assert np.sort(counts)[-2:].sum() > 0.97 * counts.sum()  # back wall and floor, one colour each (but where they meet)
+    finished = sensor.finish(static.image, view, tank.optics, np.random.default_rng(0), sensor.NoiseBank(3, view.size))
+    assert np.array_equal(finished, static.image)

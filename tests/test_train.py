@@ -124,11 +124,12 @@ def smoke_run(tmp_path_factory):
     argv = ["--data", "toy", "--eval", "held_out", "--out", "run", "--imgsz", str(IMGSZ), "--crop", "160",
             "--epochs", "1", "--batch", "4", "--val-fraction", "0.25", "--quality-epochs", "1", "--quality-batch", "4",
             "--set", "warmup_epochs=0", "--quality-data", "held_out", "--quality-balance",
-            "--model-out", "published/toy.onnx"]
+            "--kp-epochs", "1", "--kp-batch", "8", "--model-out", "published/toy.onnx"]
     cwd = os.getcwd()
     os.chdir(root)
     try:
-        assert main(argv) == 0
+        # One epoch cannot tell the toy fish's head from its tail: the head-tail check fails the run (status 3).
+        assert main(argv) == 3
     finally:
         os.chdir(cwd)
     return root / "run", train, root / "published"
@@ -144,9 +145,21 @@ def test_smoke_run_exports_a_model_that_fishnb_detect_accepts(smoke_run):
     assert training["stage1"]["epochs"] == 1 and training["stage2"]["epochs"] == 1
     table = detect(model, sorted((train / "images" / "left").glob("*.png"))[:2], conf=0.0001)
     assert table[["p_low", "p_medium", "p_high"]].sum(axis=1).sub(1).abs().max() < 1e-4
-    for name in ("model.onnx", "summary.json", "summary.md", "stage2/quality_head.pt", "stage1/weights/best.pt"):
+    for name in ("model.onnx", "keypoints.onnx", "summary.json", "summary.md", "learning_curves.png", "stage2/quality_head.pt",
+                 "stage1/weights/best.pt", "keypoints/last.pt", "keypoints/best.pt", "keypoints/history.json"):
         assert (run / name).is_file(), name
-    assert {p.name for p in published.iterdir()} == {"toy.onnx", "toy.json", "toy.md"}
+    assert not published.exists()  # a model that fails the head-tail check is not published
+
+
+def test_smoke_run_keypoint_stage_runs_in_fishnb_detect(smoke_run):
+    from fishnb.detect.topdown import load_keypoint_model
+
+    run, train, _ = smoke_run
+    keypoints = load_keypoint_model(run / "keypoints.onnx")
+    table = detect(load_detector(run / "model.onnx"), sorted((train / "images" / "left").glob("*.png"))[:2], conf=0.0001, max_det=5,
+                   keypoint_model=keypoints)
+    assert len(table) == 10 and np.isfinite(table[[f"{k}_sd_px" for k in KEYPOINTS]].to_numpy()).all()
+    assert (table[[f"{k}_sd_px" for k in KEYPOINTS]].to_numpy() > 0).all()
 
 
 def test_smoke_run_summary(smoke_run):
@@ -162,6 +175,26 @@ def test_smoke_run_summary(smoke_run):
     for key in ("pose_map50", "pose_map50_95", "recall50_high_medium", "quality_confusion_per_predicted"):
         assert key in metrics
     assert "Held-out metrics" in (run / "summary.md").read_text()
+    assert metrics["keypoint_stage"] is True and "head_tail_right" in metrics and "duplicate_detection_share" in metrics
+    assert summary["head_tail_failures"] and summary["head_tail_failures"][0].startswith("toy: head-tail order right for")
+    assert summary["keypoints"]["epochs"] == 1 and len(summary["keypoints"]["history"]) == 1
+
+
+def test_an_exported_detector_converts_back_to_the_same_network(smoke_run, tmp_path):
+    """``--init MODEL.onnx``: the checkpoints rebuilt from the ONNX export give the export's output again."""
+    from fishnb.detect.letterbox import fit_batch, to_blob
+    from fishnb.detect.model import run_network
+    from fishnb.train.export import export_onnx
+    from fishnb.train.from_onnx import checkpoints_from_onnx
+
+    run, train, _ = smoke_run
+    images = [__import__("cv2").imread(str(p)) for p in sorted((train / "images" / "left").glob("*.png"))[:2]]
+    boxes = fit_batch([(im.shape[1], im.shape[0]) for im in images], (IMGSZ, IMGSZ), 32)
+    blob = to_blob([b.apply(im) for b, im in zip(boxes, images)])
+    stage1, quality = checkpoints_from_onnx(run / "model.onnx", tmp_path / "init", list(blob))
+    again = export_onnx(stage1, quality, tmp_path / "again.onnx", IMGSZ)
+    before, after = run_network(load_detector(run / "model.onnx"), blob), run_network(load_detector(again), blob)
+    np.testing.assert_allclose(after, before, atol=2e-3 * np.abs(before).max())
 
 
 def test_onnx_detections_are_ultralytics_predictions(smoke_run):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
 
 
 def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
@@ -46,18 +46,23 @@ def keypoint_array(table: pd.DataFrame) -> np.ndarray:
     return np.stack([table[[f"{name}_u", f"{name}_v"]].to_numpy(float) for name in KEYPOINTS], axis=1).reshape(len(table), len(KEYPOINTS), 2)
 
 
-def match_labelled(detections: pd.DataFrame, boxes_px: np.ndarray, quality: np.ndarray, keypoints_px=None, threshold: float = 0.5) -> pd.DataFrame:
-    """One row per labelled fish of one image: matched detection (or none), IoU, qualities, keypoint errors.
+def match_labelled(detections: pd.DataFrame, boxes_px: np.ndarray, quality: np.ndarray, keypoints_px=None, threshold: float = 0.5, visible=None) -> pd.DataFrame:
+    """One row per labelled fish of one image: matched detection (or none), IoU, qualities, keypoint errors, head-tail order.
 
     ``boxes_px`` ``(n, 4)`` and ``quality`` ``(n,)`` (class index, -1 unknown)
     of the labelled fish; ``keypoints_px`` ``(n, 5, 2)`` (NaN where not
-    labelled) adds ``{name}_error_px`` columns.
+    labelled) adds ``{name}_error_px`` columns (only where ``visible``
+    ``(n, 5)``, when given), ``facing`` (``left`` when the true mouth lies at
+    smaller ``u`` than the true caudal fin) and ``head_tail_right`` (the
+    predicted mouth is nearer the true mouth than the true caudal fin; NaN
+    unless both ends are labelled).
     """
     detections = detections.sort_values("score", ascending=False)
     iou = box_iou(np.asarray(boxes_px, float).reshape(-1, 4), detections[["x1", "y1", "x2", "y2"]].to_numpy(float))
     pairs = dict(match_boxes(iou, threshold))
     rows = []
     predicted_keypoints = keypoint_array(detections)
+    mouth, caudal = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
     for i in range(len(boxes_px)):
         j = pairs.get(i)
         row = {"truth": i, "quality_true": QUALITY_CLASSES[quality[i]] if quality[i] >= 0 else "", "matched": j is not None}
@@ -66,10 +71,33 @@ def match_labelled(detections: pd.DataFrame, boxes_px: np.ndarray, quality: np.n
         row["score"] = float(detections["score"].iloc[j]) if j is not None else np.nan
         row["quality_predicted"] = detections["quality"].iloc[j] if j is not None else ""
         if keypoints_px is not None:
-            errors = np.linalg.norm(predicted_keypoints[j] - keypoints_px[i], axis=1) if j is not None else np.full(len(KEYPOINTS), np.nan)
+            truth = keypoints_px[i]
+            errors = np.linalg.norm(predicted_keypoints[j] - truth, axis=1) if j is not None else np.full(len(KEYPOINTS), np.nan)
+            if visible is not None:
+                errors = np.where(visible[i], errors, np.nan)
             row.update({f"{name}_error_px": float(e) for name, e in zip(KEYPOINTS, errors)})
+            ends = np.isfinite(truth[[mouth, caudal]]).all()
+            row["facing"] = ("left" if truth[mouth, 0] < truth[caudal, 0] else "right") if ends else ""
+            right = np.nan
+            if ends and j is not None and np.isfinite(predicted_keypoints[j, mouth]).all():
+                right = float(np.linalg.norm(predicted_keypoints[j, mouth] - truth[mouth]) < np.linalg.norm(predicted_keypoints[j, mouth] - truth[caudal]))
+            row["head_tail_right"] = right
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def head_tail_summary(matched: pd.DataFrame, quality: str = "high") -> dict:
+    """Share of matched ``quality`` fish whose predicted mouth lies nearer the true mouth than the true caudal fin.
+
+    Also per facing direction: a detector that puts the mouth at a fixed side
+    of the image shows as 100 % for one and 0 % for the other.
+    """
+    rows = matched[(matched["quality_true"] == quality) & matched["head_tail_right"].notna()]
+    result = {"head_tail_fish": int(len(rows)), "head_tail_right": float(rows["head_tail_right"].mean()) if len(rows) else None}
+    for facing in ("left", "right"):
+        part = rows[rows["facing"] == facing]
+        result[f"head_tail_right_facing_{facing}"] = float(part["head_tail_right"].mean()) if len(part) else None
+    return result
 
 
 def match_dataset(detections: pd.DataFrame, root: str | Path, images=None, sides=("left", "right"), threshold: float = 0.5) -> pd.DataFrame:
@@ -77,7 +105,8 @@ def match_dataset(detections: pd.DataFrame, root: str | Path, images=None, sides
 
     ``images``: the image paths given to :func:`fishnb.detect.detect` (default:
     those in ``detections["image"]``, which misses images without any
-    detection).  Keypoint errors count only keypoints labelled visible.
+    detection).  Keypoint errors count only keypoints labelled visible; the
+    head-tail order uses the labelled ends, visible or hidden.
     """
     from fishnb.synth.labels import read_labels
 
@@ -89,9 +118,8 @@ def match_dataset(detections: pd.DataFrame, root: str | Path, images=None, sides
         size = _image_size(paths[0]) if paths else None  # one camera per side
         for image in paths:
             labels = read_labels(root / "labels" / side / f"{image.stem}.txt", size)
-            keypoints = np.where((labels["state"] == 2)[..., None], labels["uv"], np.nan)
             found = by_image.get(image.resolve(), detections.iloc[:0])
-            table = match_labelled(found, labels["box"], labels["quality"], keypoints, threshold)
+            table = match_labelled(found, labels["box"], labels["quality"], labels["uv"], threshold, visible=labels["state"] == 2)
             tables.append(table.assign(image=str(image), side=side))
     return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=["truth", "quality_true", "matched"])
 

@@ -23,8 +23,10 @@ class Detections:
 
     ``boxes_px`` ``(n, 4)`` x1, y1, x2, y2; ``scores`` ``(n,)``; ``classes`` ``(n,)``
     int; ``keypoints_px`` ``(n, nk, 2)``; ``keypoint_conf`` ``(n, nk)``;
-    ``quality_prob`` ``(n, 3)`` or ``(n, 0)`` without a quality head.  Sorted by
-    descending score.
+    ``quality_prob`` ``(n, 3)`` or ``(n, 0)`` without a quality head;
+    ``keypoint_sd_px`` ``(n, nk)`` the standard deviation of each keypoint where
+    the keypoint stage [Kp] estimated it (None before).  Sorted by descending
+    score.
     """
 
     boxes_px: np.ndarray
@@ -33,6 +35,7 @@ class Detections:
     keypoints_px: np.ndarray
     keypoint_conf: np.ndarray
     quality_prob: np.ndarray
+    keypoint_sd_px: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.scores)

@@ -3,8 +3,8 @@
 Both images of a stereo pair go through the network together (``batch_size=2``
 by default), so a pair costs one call.  The table has one row per detection:
 ``image, detection, x1, y1, x2, y2, score, class_name, quality, p_low,
-p_medium, p_high`` and ``{name}_u, {name}_v, {name}_conf`` per keypoint, in
-original-image pixels (fishnb's centre convention).
+p_medium, p_high`` and ``{name}_u, {name}_v, {name}_conf, {name}_sd_px`` per
+keypoint, in original-image pixels (fishnb's centre convention).
 """
 
 from pathlib import Path
@@ -16,6 +16,7 @@ import pandas as pd
 from fishnb.detect.decode import Detections, decode_batch
 from fishnb.detect.letterbox import fit_batch, to_blob
 from fishnb.detect.model import QUALITY_UNKNOWN, DetectorModel, run_network
+from fishnb.detect.topdown import KeypointModel, refine_detections
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import QUALITY_CLASSES
 from fishnb.timing import StageTimer
@@ -25,8 +26,8 @@ QUALITY_COLUMNS = tuple(f"p_{name}" for name in QUALITY_CLASSES)
 
 
 def detection_columns(keypoints) -> list[str]:
-    """The columns of a detection table, in order."""
-    per_keypoint = [f"{name}_{field}" for name in keypoints for field in ("u", "v", "conf")]
+    """The columns of a detection table, in order (``{name}_sd_px``: NaN without the keypoint stage)."""
+    per_keypoint = [f"{name}_{field}" for name in keypoints for field in ("u", "v", "conf", "sd_px")]
     return ["image", "detection", *BOX_COLUMNS, "score", "class_name", "quality", *QUALITY_COLUMNS, *per_keypoint]
 
 
@@ -59,12 +60,15 @@ def detect_arrays(
     max_det: int = 300,
     rect: bool = True,
     timer: StageTimer | None = None,
+    keypoint_model: KeypointModel | None = None,
 ) -> list[Detections]:
     """Detections of a batch of BGR images, run through the network in one call.
 
     ``rect``: when the model takes any input size and the images share one,
     letterbox to the smallest stride multiple instead of the full square
     (same scale, fewer pixels; ultralytics' predictor does the same).
+    ``keypoint_model``: the keypoint stage [Kp] finds every detection's
+    keypoints again in full-resolution crops (all crops of the batch in one call).
     """
     timer = timer or StageTimer()
     with timer.stage("preprocess"):
@@ -73,7 +77,11 @@ def detect_arrays(
     with timer.stage("network"):
         output = run_network(model, blob)
     with timer.stage("postprocess"):
-        return decode_batch(output, boxes, len(model.class_names), len(model.keypoints), conf, iou, max_det)
+        found = decode_batch(output, boxes, len(model.class_names), len(model.keypoints), conf, iou, max_det)
+    if keypoint_model is None:
+        return found
+    with timer.stage("keypoints"):
+        return refine_detections(keypoint_model, images_bgr, found, timer)
 
 
 def detections_table(model: DetectorModel, detections: Detections, image_name: str) -> pd.DataFrame:
@@ -93,6 +101,7 @@ def detections_table(model: DetectorModel, detections: Detections, image_name: s
         columns[f"{name}_u"] = detections.keypoints_px[:, k, 0]
         columns[f"{name}_v"] = detections.keypoints_px[:, k, 1]
         columns[f"{name}_conf"] = detections.keypoint_conf[:, k]
+        columns[f"{name}_sd_px"] = detections.keypoint_sd_px[:, k] if detections.keypoint_sd_px is not None else np.full(n, np.nan)
     return pd.DataFrame(columns, columns=detection_columns(model.keypoints))
 
 
@@ -107,6 +116,7 @@ def detect(
     rect: bool = True,
     timer: StageTimer | None = None,
     progress: bool = False,
+    keypoint_model: KeypointModel | None = None,
 ) -> pd.DataFrame:
     """Detect fish in images (paths, or ``(h, w, 3)`` uint8 BGR arrays) and return one table.
 
@@ -115,7 +125,7 @@ def detect(
     image of each pair next to each other to run a pair in one call.  ``rect``:
     see :func:`detect_arrays`.  Time per
     stage (``read``, ``preprocess``, ``network``, ``postprocess``) accumulates
-    in ``timer``.
+    in ``timer``.  ``keypoint_model``: see :func:`detect_arrays`.
     """
     images = list(images)
     if names is None:
@@ -137,7 +147,7 @@ def detect(
         with timer.stage("read"):
             batch = [_as_bgr(im, name) for im, name in zip(images[start : start + batch_size], names[start : start + batch_size])]
         padding = batch_size - len(batch) if model.fixed_batch else 0
-        found = detect_arrays(model, batch + [batch[-1]] * padding, conf, iou, max_det, rect, timer)
+        found = detect_arrays(model, batch + [batch[-1]] * padding, conf, iou, max_det, rect, timer, keypoint_model)
         tables += [detections_table(model, d, name) for d, name in zip(found, names[start : start + batch_size])]
     if not tables:
         return pd.DataFrame(columns=detection_columns(model.keypoints))

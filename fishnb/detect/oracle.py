@@ -50,5 +50,7 @@ class OracleDetector:
         visible = by_fish.reindex(index)[f"visible_{side}"].to_numpy(float).reshape(len(fish), -1) if f"visible_{side}" in by_fish else np.ones(uv.shape[:2])
         return Detections(boxes, np.ones(len(fish)), np.zeros(len(fish), int), uv, np.where(visible > 0, 0.9, 0.3), np.eye(3)[quality])
 
-    def __call__(self, pair: str, image_left=None, image_right=None, timer=None) -> tuple[Detections, Detections]:
+    keypoint_model = None  # the oracle's keypoints are the truth: there is no keypoint stage to switch on
+
+    def __call__(self, pair: str, image_left=None, image_right=None, timer=None, keypoints: bool = True) -> tuple[Detections, Detections]:
         return self.detections(pair, "left"), self.detections(pair, "right")

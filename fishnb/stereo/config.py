@@ -11,18 +11,34 @@ COMPONENTS = ("Qu", "Te", "Di")
 class PipelineConfig:
     """Switches and thresholds of matching, refinement, filters and triangulation.
 
+    ``keypoint_stage`` [Kp, beyond the paper]: the keypoint stage finds each
+    detection's keypoints again in a full-resolution crop (:mod:`fishnb.detect.topdown`);
+    it runs with the detector, so it is switched apart from the filters.
     Components (the paper's abbreviations): ``Qu`` keep only fish whose
     predicted quality is ``high`` in both images; ``Te`` refine the right
     keypoints by template matching along the epipolar curve; ``Di`` drop
     fish with a box aspect ``w / h < min_aspect`` or whose mouth -> caudal-fin
     line is less than ``min_axis_angle_deg`` from the optical axis.
+
+    ``matching`` (see :mod:`fishnb.stereo.matching`): ``"paper"`` is the
+    paper's cost ``L = (Lp + Ls + Lk) / 3`` with ``Lp`` the box centre's
+    epipolar distance over ``epipolar_cap_px``, assigned greedily;
+    ``"keypoints"`` (the default, beyond the paper) keeps the box-centre cap
+    as a coarse gate, takes ``Lp`` from the RMS epipolar distance of the
+    keypoints found in both images over ``keypoint_epipolar_cap_px``
+    (infinite beyond: 20 px is about six times the spread of keypoints a few
+    px off; the box centre stands in where no keypoint is shared) and
+    assigns globally - the most pairs within the caps, then the cheapest.
     """
 
+    keypoint_stage: bool = True
     quality_filter: bool = True
     template_refinement: bool = False
     direction_filter: bool = True
     # Matching (Section 4.2): L = (Lp + Ls + Lk) / 3, Lp = d / cap, infinite beyond the cap.
+    matching: str = "keypoints"
     epipolar_cap_px: float = 150.0
+    keypoint_epipolar_cap_px: float = 20.0
     max_cost: float = float("inf")
     depth_range_mm: tuple[float, float] = (10.0, 1500.0)
     # Keypoint refinement: 21 x 21 template, +-30 px search, <= 5 px from the epipolar curve.
@@ -32,6 +48,12 @@ class PipelineConfig:
     subpixel: bool = True
     # Keep the detector's keypoint unless the best correlation reaches this (the paper: no threshold).
     min_template_score: float = 0.0
+    # Refinement along the epipolar curve (beyond the paper; curve_search=False is the paper's band search).
+    curve_search: bool = True  # search on the left keypoint's epipolar curve (1/4-px steps, sub-pixel peak), then across it within band_px
+    template_sigma_px: float = 3.0  # Gaussian weight of the template pixels around the keypoint (0: uniform, the paper)
+    template_warp: bool = True  # stretch and turn the template as the fish's mouth -> caudal-fin axis is in the two views
+    across_min_gain: float = 0.05  # leave the curve (<= band_px) only where that raises the correlation by this much
+    min_curve_score: float = 0.8  # the curve search keeps the detector's keypoint below this correlation
     # Filters.
     keep_quality: tuple[str, ...] = ("high",)
     min_aspect: float = 1.5
@@ -44,12 +66,13 @@ class PipelineConfig:
 
     @property
     def components(self) -> str:
-        """``"Qu,Te,Di"``-style name of the switched-on components (``"none"`` when none)."""
-        on = [name for name, flag in zip(COMPONENTS, (self.quality_filter, self.template_refinement, self.direction_filter)) if flag]
+        """``"Kp,Qu,Te,Di"``-style name of the switched-on components (``"none"`` when none)."""
+        flags = (self.keypoint_stage, self.quality_filter, self.template_refinement, self.direction_filter)
+        on = [name for name, flag in zip(("Kp", *COMPONENTS), flags) if flag]
         return ",".join(on) or "none"
 
     def with_components(self, components: str) -> "PipelineConfig":
-        """A copy with exactly the components in ``"Qu,Te,Di"`` (any subset, ``""`` or ``"none"`` for none)."""
+        """A copy with exactly the filters in ``"Qu,Te,Di"`` (any subset, ``""`` or ``"none"`` for none); [Kp] stays as it is."""
         names = [c.strip() for c in components.replace("+", ",").split(",") if c.strip() and c.strip().lower() != "none"]
         unknown = [c for c in names if c not in COMPONENTS]
         if unknown:

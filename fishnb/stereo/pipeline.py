@@ -94,6 +94,7 @@ def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: Pipe
         "right_detection": j,
         "match_cost": matches.cost,
         "epipolar_px": matches.epipolar_px,
+        "keypoint_epipolar_px": matches.keypoint_epipolar_px,
     }
     for side, det, index, quality, aspect in (("left", left, i, quality_left, aspect_left), ("right", right, j, quality_right, aspect_right)):
         columns[f"score_{side}"] = det.scores[index]

@@ -83,18 +83,26 @@ def read_pair_images(pair: StereoPair, rig) -> tuple[np.ndarray, np.ndarray]:
 
 
 class OnnxDetector:
-    """The ONNX detector of :mod:`fishnb.detect`, run on both images of a pair in one batch."""
+    """The ONNX detector of :mod:`fishnb.detect`, run on both images of a pair in one batch, then the keypoint stage [Kp].
 
-    def __init__(self, model_path=None, conf: float = 0.25, iou: float = 0.7, allow_without_quality: bool = False):
+    ``keypoint_model``: a keypoint-stage ONNX file, ``None`` for the shipped
+    one, or ``False`` for none (the detector's own keypoints).
+    """
+
+    def __init__(self, model_path=None, conf: float = 0.25, iou: float = 0.7, allow_without_quality: bool = False, keypoint_model=None):
         from fishnb.detect import SHIPPED_MODEL, load_detector
+        from fishnb.detect.topdown import load_keypoint_model
 
         self.model = load_detector(model_path or SHIPPED_MODEL, allow_without_quality=allow_without_quality)
+        self.keypoint_model = load_keypoint_model(keypoint_model) if keypoint_model is not False else None
         self.conf, self.iou = conf, iou
 
-    def __call__(self, pair: str, image_left, image_right, timer: StageTimer):
+    def __call__(self, pair: str, image_left, image_right, timer: StageTimer, keypoints: bool = True):
+        """Detections of both images; ``keypoints``: with the keypoint stage (when the detector has one)."""
         from fishnb.detect import detect_arrays
 
-        left, right = detect_arrays(self.model, [image_left, image_right], self.conf, self.iou, timer=timer)
+        keypoint_model = self.keypoint_model if keypoints else None
+        left, right = detect_arrays(self.model, [image_left, image_right], self.conf, self.iou, timer=timer, keypoint_model=keypoint_model)
         return left, right
 
 
@@ -138,7 +146,7 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
 def _measure_one(rig, pair: StereoPair, image_left, image_right, detector, out: Path | None, config: PipelineConfig, timer: StageTimer) -> pd.DataFrame:
     """Detect, match, refine, filter and triangulate one pair; append its rows to ``out``."""
     with timer.stage("detect"):
-        left, right = detector(pair.name, image_left, image_right, timer)
+        left, right = detector(pair.name, image_left, image_right, timer, keypoints=config.keypoint_stage)
     gray = (None, None)
     if config.template_refinement:
         with timer.stage("refine"):

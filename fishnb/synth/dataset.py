@@ -35,7 +35,7 @@ from fishnb.synth.fish import FishLook, random_height, random_look
 from fishnb.synth.pair import SIDES, Clip, make_clip, render_pair
 from fishnb.synth.population import GrowthModel, draw_population, population_table, session_dates, session_days, von_bertalanffy
 from fishnb.synth.rig import SENSOR_SIZE, random_rig, scaled_rig
-from fishnb.synth.tank import SCENE_TEXTURES, SCENES
+from fishnb.synth.tank import SCENES
 from fishnb.synth.textures import TextureBank
 from fishnb.timing import StageTimer
 
@@ -397,7 +397,7 @@ def synthesize(
             from concurrent.futures import ProcessPoolExecutor
 
             # Textures are made once here and handed to every worker.
-            textures = texture_bank(options.seed, rig.left.size[0]).fill(SCENE_TEXTURES[options.scene]).textures()
+            textures = texture_bank(options.seed, rig.left.size[0]).fill(SCENES[options.scene].textures).textures()
             with _worker_start():
                 pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(*setup, textures))
                 results = pool.map(_work, _clips(options))
@@ -444,10 +444,15 @@ def _pair_meta(name, session, population, clip_index, frame, time_s, clip: Clip,
     return {
         "pair": name, "session": population.dates[session], "session_index": session, "day": float(population.days[session]),
         "clip": clip_index, "frame": frame, "time_s": time_s, "fish_left": counts["left"], "fish_right": counts["right"],
-        "exposure_ms": round(tank.optics.exposure_ms, 3), "f_number": round(tank.optics.f_number, 2),
+        "exposure_ms": round(tank.optics.exposure_ms, 3), "f_number": _json_number(tank.optics.f_number, 2),
         "focus_depth_mm": round(tank.optics.focus_depth_mm, 1), "back_wall_mm": round(tank.back_mm, 1),
         "haze_per_mm": round(tank.lighting.haze_per_mm, 6),
     }
+
+
+def _json_number(value: float, digits: int) -> float | None:
+    """``value`` rounded, or None where it is infinite (JSON has no infinity; the pinhole of scene ``plain``)."""
+    return round(value, digits) if np.isfinite(value) else None
 
 
 def _meta(options: SynthOptions, rig: StereoRig, population: _Population, pairs_meta, stats) -> dict:

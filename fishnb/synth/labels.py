@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import FLIP_IDX, KEYPOINTS, QUALITY_CLASSES
+from fishnb.keypoints import FLIP_IDX, KEYPOINT_OKS_SIGMAS, KEYPOINTS, QUALITY_CLASSES
 
 N_COLUMNS = 5 + 3 * len(KEYPOINTS)
 
@@ -80,6 +80,8 @@ def dataset_yaml(scene: str, seed: int) -> str:
         "val: [images/left, images/right]\n"
         f"kpt_shape: [{len(KEYPOINTS)}, 3]\n"
         f"flip_idx: [{', '.join(str(i) for i in FLIP_IDX)}]\n"
+        "# the loss's OKS sigmas (ultralytics' default 1/5 cannot pull a keypoint from the wrong end of a fish)\n"
+        f"kpt_oks_sigmas: [{', '.join(str(s) for s in KEYPOINT_OKS_SIGMAS)}]\n"
         "names:\n"
         "  0: fish\n"
         "kpt_names:\n"

@@ -200,7 +200,7 @@ def random_props(rng: np.random.Generator, tank, lateral_range) -> Props:
     ``lateral_range(depth_mm) -> (a_min, a_max)`` is the width the cameras see at that depth.
     """
     polygons, albedos, sided = [], [], []
-    white = tank.scene == "wBG"
+    white = tank.scene.white_wall
     n_plants = rng.integers(2, 7) if white else rng.integers(4, 10)
     for i in range(n_plants):
         # Now and then one plant stands close to the glass (large and out of focus).

@@ -6,7 +6,8 @@ component of the left camera's ``y`` axis across the normal) and ``a`` to
 the right; the origin lies on the water-side surface in front of the middle
 of the two cameras.  The back wall is the plane ``d = back_mm``, the gravel
 floor ``b = floor_mm - floor_slope d`` (it rises towards the back), the
-water surface ``b = surface_mm``.
+water surface ``b = surface_mm``.  What a scene holds (textures, props, the
+surface, fixed light and camera settings) is a :class:`Scene` of :data:`SCENES`.
 """
 
 from typing import NamedTuple
@@ -18,8 +19,39 @@ from fishnb.synth.batch import backproject_rays
 from fishnb.synth.plants import Props, random_props
 from fishnb.synth.textures import TextureBank
 
-SCENES = ("noBG", "wBG")
-SCENE_TEXTURES = {"noBG": ("busy", "gravel", "surface"), "wBG": ("paper", "gravel", "surface")}
+
+class Scene(NamedTuple):
+    """What a scene holds; the tank, its lighting and the camera settings are drawn from it.
+
+    ``textures`` are the kinds (:mod:`fishnb.synth.textures`) of the back
+    wall, the floor and the underside of the water surface; ``white_wall``
+    selects the brighter exposure and haze of a white back wall and fewer
+    plants; ``props`` whether plants, rocks and wood stand in the tank;
+    ``surface_in_view`` the share of clips that see the water surface.
+    ``lighting`` and ``optics`` fix fields of :class:`Lighting` and
+    :class:`Optics` that are otherwise drawn per clip (the draws still
+    happen, so fixing a field leaves every other draw as it was).
+    """
+
+    name: str
+    textures: tuple[str, str, str]
+    white_wall: bool
+    props: bool
+    surface_in_view: float
+    lighting: dict
+    optics: dict
+
+
+# The known-answer scene: flat walls, no props, haze, caustics or surface; a pinhole
+# (f-number infinite: no depth of field), an instantaneous shutter (no motion blur),
+# no lens blur, sensor noise or vignetting.
+PLAIN_LIGHTING = {"caustics": 0.0, "haze_per_mm": 0.0, "top_gain": 0.0}
+PLAIN_OPTICS = {"exposure_ms": 0.0, "f_number": float("inf"), "noise_gain": 0.0, "noise_floor": 0.0, "vignetting": 0.0, "psf_sigma_px": 0.0}
+SCENES = {
+    "noBG": Scene("noBG", ("busy", "gravel", "surface"), white_wall=False, props=True, surface_in_view=0.35, lighting={}, optics={}),
+    "wBG": Scene("wBG", ("paper", "gravel", "surface"), white_wall=True, props=True, surface_in_view=0.35, lighting={}, optics={}),
+    "plain": Scene("plain", ("flat", "flat", "flat"), white_wall=True, props=False, surface_in_view=0.0, lighting=PLAIN_LIGHTING, optics=PLAIN_OPTICS),
+}
 
 
 class TankFrame(NamedTuple):
@@ -78,8 +110,8 @@ class Lighting(NamedTuple):
 class Optics(NamedTuple):
     """Camera settings of a clip (shared by both cameras)."""
 
-    exposure_ms: float
-    f_number: float
+    exposure_ms: float  # shutter time: motion blur = image velocity x exposure (0: none)
+    f_number: float  # inf: a pinhole, no depth of field
     focus_depth_mm: float  # tank depth of the plane in focus
     noise_gain: float  # Poisson-like variance per grey level (display units)
     noise_floor: float  # read-noise variance (grey levels^2)
@@ -90,7 +122,7 @@ class Optics(NamedTuple):
 class Tank(NamedTuple):
     """Everything static in a clip: geometry, textures, props, light and optics."""
 
-    scene: str
+    scene: Scene
     frame: TankFrame
     back_mm: float
     floor_mm: float
@@ -135,13 +167,14 @@ def view_bounds(rays, depth_mm: float) -> tuple[float, float, float, float]:
     return float(hit[:, 0].min()), float(hit[:, 0].max()), float(hit[:, 1].min()), float(hit[:, 1].max())
 
 
-def random_lighting(rng: np.random.Generator, frame: TankFrame, scene: str) -> Lighting:
+def random_lighting(rng: np.random.Generator, frame: TankFrame, scene: Scene) -> Lighting:
+    """Light from above with a random tilt and warmth; the fields ``scene.lighting`` fixes replace the drawn ones."""
     tilt = rng.normal(0, 0.35, 2)
     direction = -frame.down + tilt[0] * frame.right - (0.3 + tilt[1]) * frame.depth
     warm = rng.uniform(-1, 1)
     colour = np.array([1.0 + 0.08 * warm, 1.0, 1.0 - 0.1 * warm])
-    white = scene == "wBG"
-    return Lighting(
+    white = scene.white_wall
+    drawn = Lighting(
         direction=direction / np.linalg.norm(direction),
         colour=colour,
         ambient=float(rng.uniform(0.35, 0.6)),
@@ -151,10 +184,12 @@ def random_lighting(rng: np.random.Generator, frame: TankFrame, scene: str) -> L
         haze_per_mm=float(rng.uniform(0.0004, 0.0018)),
         haze_rgb=(np.array([150, 170, 160]) if white else np.array([60, 85, 75])) * rng.uniform(0.7, 1.2) * rng.uniform(0.9, 1.1, 3),
     )
+    return drawn._replace(**scene.lighting)
 
 
-def random_optics(rng: np.random.Generator) -> Optics:
-    return Optics(
+def random_optics(rng: np.random.Generator, scene: Scene) -> Optics:
+    """Exposure, aperture, focus, noise, vignetting and lens blur of a clip; ``scene.optics`` fixes some."""
+    drawn = Optics(
         exposure_ms=float(np.exp(rng.uniform(np.log(4.0), np.log(30.0)))),
         f_number=float(np.exp(rng.uniform(np.log(4.0), np.log(11.0)))),
         focus_depth_mm=float(rng.uniform(120.0, 320.0)),
@@ -163,12 +198,14 @@ def random_optics(rng: np.random.Generator) -> Optics:
         vignetting=float(rng.uniform(0.1, 0.45)),
         psf_sigma_px=float(rng.uniform(0.45, 0.9)),
     )
+    return drawn._replace(**scene.optics)
 
 
-def random_tank(rng: np.random.Generator, rig: StereoRig, scene: str, bank: TextureBank) -> Tank:
-    """A random tank for ``scene`` (``noBG``: plants and a busy wall; ``wBG``: white paper on the back wall)."""
-    if scene not in SCENES:
-        raise ValueError(f"scene must be one of {', '.join(SCENES)}, not {scene!r}")
+def random_tank(rng: np.random.Generator, rig: StereoRig, scene_name: str, bank: TextureBank) -> Tank:
+    """A random tank for a scene of :data:`SCENES` (``noBG``: plants and a busy wall; ``wBG``: white paper on the back wall; ``plain``: flat and ideal)."""
+    if scene_name not in SCENES:
+        raise ValueError(f"scene must be one of {', '.join(SCENES)}, not {scene_name!r}")
+    scene = SCENES[scene_name]
     frame = tank_frame(rig)
     rays = edge_rays(rig, frame)
     back = float(rng.uniform(410.0, 470.0))
@@ -177,9 +214,9 @@ def random_tank(rng: np.random.Generator, rig: StereoRig, scene: str, bank: Text
     slope = float(rng.uniform(0.0, 0.12))
     floor_at_back = b_bottom - rng.uniform(0.1, 0.45) * (b_bottom - b_top)
     floor_mm = floor_at_back + slope * back
-    # The water surface is in view in about a third of the clips.
-    surface = b_top + (rng.uniform(0.02, 0.12) if rng.uniform() < 0.35 else -rng.uniform(5, 80)) * (b_bottom - b_top)
-    textures = [bank.get(kind, rng) for kind in SCENE_TEXTURES[scene]]
+    # The water surface is in view in a share of the clips, otherwise 5-80 view heights above.
+    surface = b_top + (rng.uniform(0.02, 0.12) if rng.uniform() < scene.surface_in_view else -rng.uniform(5, 80)) * (b_bottom - b_top)
+    textures = [bank.get(kind, rng) for kind in scene.textures]
     angles = rng.uniform(0, 2 * np.pi, 3)
     mirror = np.where(rng.uniform(size=3) < 0.5, -1.0, 1.0)
     axes = np.stack([[[np.cos(a), -np.sin(a)], [m * np.sin(a), m * np.cos(a)]] for a, m in zip(angles, mirror)])
@@ -199,6 +236,8 @@ def random_tank(rng: np.random.Generator, rig: StereoRig, scene: str, bank: Text
         texture_gain=np.stack([gain for _, gain in textures]),
         props=Props.empty(),
         lighting=random_lighting(rng, frame, scene),
-        optics=random_optics(rng),
+        optics=random_optics(rng, scene),
     )
+    if not scene.props:
+        return tank
     return tank._replace(props=random_props(rng, tank, lambda depth: view_bounds(rays, depth)[:2]))

@@ -1,4 +1,4 @@
-"""Procedural textures of a tank's surfaces: gravel, a busy back wall, white paper, the water surface.
+"""Procedural textures of a tank's surfaces: gravel, a busy back wall, white paper, the water surface, flat grey.
 
 Textures are square uint8 RGB images whose texels are ``texel_mm`` wide, so
 pebble and leaf sizes are physical; they are drawn with OpenCV primitives and
@@ -11,7 +11,8 @@ per-clip cost low and variety high.
 import cv2
 import numpy as np
 
-KINDS = ("gravel", "busy", "paper", "surface")
+# New kinds go at the end: a kind's index seeds its textures.
+KINDS = ("gravel", "busy", "paper", "surface", "flat")
 
 
 def smooth_noise(rng: np.random.Generator, size: int, cell_px: float, channels: int = 1) -> np.ndarray:
@@ -134,7 +135,12 @@ def water_surface(rng: np.random.Generator, size: int, texel_mm: float) -> np.nd
     return np.clip(bright[None, None, :] * (1 + 0.25 * ripple[..., None]), 0, 255).astype(np.uint8)
 
 
-_MAKERS = {"gravel": gravel, "busy": busy_wall, "paper": white_paper, "surface": water_surface}
+def flat_grey(rng: np.random.Generator, size: int, texel_mm: float) -> np.ndarray:
+    """A uniform light grey (the known-answer scene ``plain``): one neutral level in 170-230."""
+    return np.full((size, size, 3), round(rng.uniform(170, 230)), np.uint8)
+
+
+_MAKERS = {"gravel": gravel, "busy": busy_wall, "paper": white_paper, "surface": water_surface, "flat": flat_grey}
 _SHARED: dict = {}
 
 

@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from fishnb.errors import FishnbInputError
-from fishnb.train.recipe import STAGES, run_recipe
+from fishnb.train.recipe import STAGES, TrainingCheckFailed, run_recipe
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,6 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quality-batch", type=int, default=16)
     g.add_argument("--quality-lr", type=float, default=1e-3)
     g.add_argument("--quality-images", type=int, default=0, help="at most this many training images (0: all; features are cached in memory)")
+    g = p.add_argument_group("keypoint stage [Kp] (a top-down network on full-resolution crops of each fish)")
+    g.add_argument("--kp-data", nargs="+", help="datasets whose fish it learns (default: --data); --eval sets choose its best epoch")
+    g.add_argument("--kp-epochs", type=int, default=24)
+    g.add_argument("--kp-batch", type=int, default=64)
+    g.add_argument("--kp-lr", type=float, default=3e-3)
+    g.add_argument("--kp-width", type=int, default=16, help="channels of its first stage (default %(default)s)")
+    g.add_argument("--kp-minutes", type=float, default=None, help="stop its training after this many minutes (the checkpoint is kept)")
     return p
 
 
@@ -69,6 +76,9 @@ def main(argv=None) -> int:
     except FishnbInputError as err:
         print(f"python -m fishnb.train: error: {err}", file=sys.stderr)
         return 2
+    except TrainingCheckFailed as err:
+        print(f"python -m fishnb.train: check failed: {err}", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from fishnb.detect.letterbox import CORNER_OFFSET_PX, Letterbox
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import FLIP_IDX, KEYPOINTS, QUALITY_CLASSES
+from fishnb.keypoints import FLIP_IDX, KEYPOINT_OKS_SIGMAS, KEYPOINTS, QUALITY_CLASSES
 from fishnb.synth.labels import label_line, read_labels
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -138,6 +138,7 @@ def write_dataset_yaml(path: Path, root: Path, train: str, val: str) -> None:
     path.write_text(
         f"path: {root.resolve()}\ntrain: {train}\nval: {val}\nnames:\n  0: fish\n"
         f"kpt_shape: [{N_KEYPOINTS}, 3]\nflip_idx: [{', '.join(map(str, FLIP_IDX))}]\n"
+        f"kpt_oks_sigmas: [{', '.join(map(str, KEYPOINT_OKS_SIGMAS))}]\n"
         f"kpt_names:\n  0: [{names}]\n"
     )
 

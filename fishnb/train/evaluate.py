@@ -9,7 +9,10 @@ image resolution, per dataset (one per scene):
   box mAP likewise with box IoU;
 - at the operating point (``conf = 0.25``): detections matched greedily to
   labelled fish by box IoU >= 0.5 (best score first); box recall per labelled
-  quality; keypoint error in px of matched fish (keypoints labelled visible);
+  quality; the share of detections that sit on a fish another detection took;
+  keypoint error in px of matched fish (keypoints labelled visible); the
+  head-tail order (:func:`fishnb.detect.compare.head_tail_summary`), which
+  every training run checks (:func:`head_tail_failures`);
   the quality confusion matrix of matched fish, normalised per *predicted*
   class as in the paper's Table 1 (columns sum to 1) and per labelled class.
 """
@@ -19,7 +22,7 @@ import pandas as pd
 from ultralytics.utils.metrics import ap_per_class
 
 from fishnb.detect import detect
-from fishnb.detect.compare import box_iou, keypoint_array, match_labelled, quality_confusion
+from fishnb.detect.compare import box_iou, head_tail_summary, keypoint_array, match_labelled, quality_confusion
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.train.dataset import LabelledImage
 
@@ -51,22 +54,37 @@ def greedy_correct(similarity: np.ndarray, thresholds: np.ndarray) -> np.ndarray
     return correct
 
 
-def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, batch_size: int = 2) -> dict:
-    """The metrics of the module docstring for ``model`` on ``items`` (a flat dict, JSON-ready)."""
-    table = detect(model, [item.image for item in items], names=[str(i) for i in range(len(items))], conf=0.001, batch_size=batch_size)
+def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, batch_size: int = 2, keypoint_model=None) -> dict:
+    """The metrics of the module docstring for ``model`` on ``items`` (a flat dict, JSON-ready).
+
+    With ``keypoint_model`` the operating-point metrics (keypoint errors,
+    head-tail order) are those of the keypoint stage's keypoints; the mAPs
+    stay the detector's own.
+    """
+    names = [str(i) for i in range(len(items))]
+    table = detect(model, [item.image for item in items], names=names, conf=0.001, batch_size=batch_size)
     by_image = dict(tuple(table.groupby("image", sort=False)))
-    pose_tp, box_tp, scores, matched = [], [], [], []
+    if keypoint_model is not None:
+        operating = detect(model, [item.image for item in items], names=names, conf=conf, batch_size=batch_size, keypoint_model=keypoint_model)
+        by_image_operating = dict(tuple(operating.groupby("image", sort=False)))
+    else:
+        by_image_operating = {name: rows[rows["score"] >= conf] for name, rows in by_image.items()}
+    pose_tp, box_tp, scores, matched, duplicates, detections = [], [], [], [], 0, 0
     for i, truth in enumerate(items):
         predicted = by_image.get(str(i), table.iloc[:0])  # sorted by score within the image
         boxes = predicted[["x1", "y1", "x2", "y2"]].to_numpy(float)
         pose_tp.append(greedy_correct(keypoint_similarity(truth, keypoint_array(predicted)), OKS_THRESHOLDS))
         box_tp.append(greedy_correct(box_iou(truth.boxes_px, boxes), OKS_THRESHOLDS))
         scores.append(predicted["score"].to_numpy(float))
-        visible = np.where((truth.visibility == 2)[..., None], truth.keypoints_px, np.nan)
-        matched.append(match_labelled(predicted[predicted["score"] >= conf], truth.boxes_px, truth.quality, visible))
+        kept = by_image_operating.get(str(i), table.iloc[:0])
+        labelled = np.where((truth.visibility > 0)[..., None], truth.keypoints_px, np.nan)
+        rows = match_labelled(kept, truth.boxes_px, truth.quality, labelled, visible=truth.visibility == 2)
+        matched.append(rows)
+        duplicates += _duplicates(kept, truth, rows)
+        detections += len(kept)
     matched = pd.concat(matched, ignore_index=True)
     n_true = len(matched)
-    summary = {"images": len(items), "fish": n_true}
+    summary = {"images": len(items), "fish": n_true, "keypoint_stage": keypoint_model is not None}
     summary.update({f"fish_{q}": int((matched["quality_true"] == q).sum()) for q in QUALITY_CLASSES})
     for name, tp in (("pose", pose_tp), ("box", box_tp)):
         ap = _average_precision(np.concatenate(tp), np.concatenate(scores), n_true)
@@ -76,10 +94,38 @@ def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, bat
         summary[f"recall50_{q}"] = float(rows["matched"].mean()) if len(rows) else None
     high_medium = matched[matched["quality_true"].isin(("high", "medium"))]
     summary["recall50_high_medium"] = float(high_medium["matched"].mean()) if len(high_medium) else None
+    summary["duplicate_detection_share"] = duplicates / detections if detections else None
     summary.update(_keypoint_summary(matched))
+    summary.update(head_tail_summary(matched))
     if model.has_quality:
         summary.update(_confusion_summary(quality_confusion(matched)))
     return summary
+
+
+def _duplicates(kept: pd.DataFrame, truth: LabelledImage, matched: pd.DataFrame) -> int:
+    """Detections left unmatched that overlap a fish another detection took (IoU >= 0.5): two detections on one fish."""
+    if not len(kept) or not len(truth):
+        return 0
+    iou = box_iou(truth.boxes_px, kept[["x1", "y1", "x2", "y2"]].to_numpy(float))
+    taken = set(matched.loc[matched["matched"], "detection"])
+    unmatched = ~kept["detection"].isin(taken).to_numpy()
+    claimed = matched["matched"].to_numpy()
+    return int(np.sum(unmatched & (np.where(claimed[:, None], iou, 0.0) >= 0.5).any(axis=0)))
+
+
+HEAD_TAIL_MIN = 0.99
+
+
+def head_tail_failures(evaluation: dict, minimum: float = HEAD_TAIL_MIN) -> list[str]:
+    """The held-out sets on which fewer than ``minimum`` of the matched ``high`` fish have mouth and caudal fin in order."""
+    failures = []
+    for name, metrics in evaluation.items():
+        share = metrics.get("head_tail_right")
+        if share is None or share < minimum:
+            failures.append(f"{name}: head-tail order right for {share if share is None else f'{100 * share:.1f} %'} of {metrics.get('head_tail_fish', 0)} "
+                            f"high fish (facing left {metrics.get('head_tail_right_facing_left')}, right {metrics.get('head_tail_right_facing_right')}); "
+                            f"needs >= {100 * minimum:.0f} %")
+    return failures
 
 
 def _average_precision(tp: np.ndarray, scores: np.ndarray, n_true: int) -> np.ndarray:

@@ -7,7 +7,14 @@ Each step writes into one run folder and can be run again on its own
     RUN/stage1/         ultralytics' run: weights/best.pt, results.csv
     RUN/stage2/         quality_head.pt (+ .json, the epoch history)
     RUN/model.onnx      the exported detector
+    RUN/keypoints/      the keypoint stage [Kp]: patches, last.pt/best.pt, history.json
+    RUN/keypoints.onnx  the exported keypoint stage
+    RUN/learning_curves.png  held-out curves per epoch (detector recall and mAP, keypoint error)
     RUN/summary.json    datasets, settings, times, metrics (and summary.md)
+
+The evaluation fails the run (:class:`TrainingCheckFailed`) when the head-tail
+order is wrong for more than 1 % of the matched ``high`` fish of a held-out
+set, and such a model is not published.
 """
 
 import json
@@ -19,6 +26,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from fishnb import __version__
@@ -26,7 +34,7 @@ from fishnb.errors import FishnbInputError
 from fishnb.keypoints import QUALITY_CLASSES
 from fishnb.train.dataset import prepare_crops, read_dataset
 
-STAGES = ("prepare", "stage1", "stage2", "export", "evaluate")
+STAGES = ("prepare", "stage1", "stage2", "export", "keypoints", "evaluate")
 
 
 def dataset_folder(path: str | Path) -> Path:
@@ -98,19 +106,19 @@ def run_recipe(args, log=print) -> dict:
         from fishnb.train.stage1 import train_stage1
 
         extra = {"close_mosaic": args.close_mosaic, "patience": args.patience, **dict(args.set)}
-        init = Path(args.init) if args.init else None
+        init = _stage1_init(args, train_sets, run)
         stage1_weights, seconds = train_stage1(
             crops_yaml, run, args.scale, crop, args.epochs, args.batch, args.device, args.workers, args.seed, args.resume, init, **extra
         )
         summary["stage1"] = {"model": str(init) if init else f"yolo11{args.scale}-pose.yaml", "imgsz": crop, "epochs": args.epochs, "batch": args.batch,
                              "settings": extra, "seconds": round(seconds, 1), "final_validation_on_crops": _stage1_metrics(run)}
         if init is not None:
-            summary["stage1"]["init_run"] = _init_run(init)
+            summary["stage1"]["init_run"] = {"model": args.init} if args.init.lower().endswith(".onnx") else _init_run(init)
         _save(summary, run)
     quality_weights = run / "stage2" / "quality_head.pt"
     if "stage2" in stages:
         quality_sets = [dataset_folder(p) for p in args.quality_data] if args.quality_data else train_sets
-        summary["stage2"] = _stage2(args, quality_sets, stage1_weights, quality_weights, log)
+        summary["stage2"] = _stage2(args, quality_sets, stage1_weights, quality_weights, run / "init" / "quality_head.pt", log)
         _save(summary, run)
     model_path = run / "model.onnx"
     if "export" in stages:
@@ -122,12 +130,85 @@ def run_recipe(args, log=print) -> dict:
         export_onnx(stage1_weights, quality_weights, model_path, args.imgsz, training)
         summary["export"] = {"imgsz": args.imgsz, "bytes": model_path.stat().st_size, "seconds": round(time.perf_counter() - start, 1)}
         _save(summary, run)
-    if "evaluate" in stages and args.eval:
-        summary["evaluation"] = _evaluate(model_path, [dataset_folder(p) for p in args.eval], log)
+    keypoint_path = run / "keypoints.onnx"
+    if "keypoints" in stages:
+        summary["keypoints"] = _keypoint_stage(args, train_sets, run, keypoint_path, log)
         _save(summary, run)
+    if "evaluate" in stages and args.eval:
+        from fishnb.train.evaluate import head_tail_failures
+
+        summary["evaluation"] = _evaluate(model_path, keypoint_path if keypoint_path.is_file() else None, [dataset_folder(p) for p in args.eval], log)
+        summary["head_tail_failures"] = head_tail_failures(summary["evaluation"])
+        _save(summary, run)
+        _learning_curves(run, summary)
+        if summary["head_tail_failures"]:
+            raise TrainingCheckFailed("evaluation: " + "; ".join(summary["head_tail_failures"]) + f" (see {run / 'summary.md'}); the model is not published")
     if args.model_out:
-        _publish(run, Path(args.model_out))
+        _publish(run, Path(args.model_out), keypoint_path)
     return summary
+
+
+class TrainingCheckFailed(RuntimeError):
+    """A trained model failed a check that every shipped model must pass."""
+
+
+def _keypoint_stage(args, train_sets: list[Path], run: Path, out: Path, log) -> dict:
+    """Cut the patches (once per set of datasets), train the keypoint network (resuming), export its best epoch."""
+    from fishnb.train.keypoint_data import extract_patches
+    from fishnb.train.keypoint_stage import export_keypoint_onnx, train_keypoint_net
+
+    start = time.perf_counter()
+    folder = run / "keypoints"
+    sets = {"train": [dataset_folder(p) for p in args.kp_data] if args.kp_data else train_sets, "val": [dataset_folder(p) for p in args.eval]}
+    if not sets["val"]:
+        raise FishnbInputError("the keypoint stage needs held-out datasets (--eval) to choose its best epoch")
+    for split, datasets in sets.items():
+        patches = folder / f"patches-{split}"
+        made = json.loads((patches / "patches.json").read_text())["datasets"] if (patches / "patches.json").is_file() else None
+        if made != [str(d) for d in datasets]:
+            shutil.rmtree(patches, ignore_errors=True)
+            extract_patches(datasets, patches, log=log)
+    state = train_keypoint_net(folder / "patches-train", folder / "patches-val", folder, args.kp_epochs, args.kp_batch, args.kp_lr, args.kp_width,
+                               args.seed, args.kp_minutes, log=log)
+    export_keypoint_onnx(folder / "best.pt", out, {"command": summary_command(args), "best_epoch": state["best"]["epoch"]})
+    return {"datasets": {k: [str(d) for d in v] for k, v in sets.items()}, "fish": json.loads((folder / "patches-train" / "patches.json").read_text())["fish"],
+            "epochs": state["epoch"], "best": state["best"], "history": state["history"], "seconds": round(time.perf_counter() - start, 1)}
+
+
+def summary_command(args) -> str:
+    return "python -m fishnb.train " + shlex.join(getattr(args, "argv", None) or sys.argv[1:])
+
+
+def _learning_curves(run: Path, summary: dict) -> None:
+    """``RUN/learning_curves.png`` from ultralytics' per-epoch validation and the keypoint stage's history."""
+    import pandas as pd
+
+    from fishnb.plotting import plot_learning_curves
+
+    results = run / "stage1" / "results.csv"
+    detector = pd.read_csv(results).rename(columns=str.strip) if results.is_file() else None
+    history = pd.DataFrame(summary.get("keypoints", {}).get("history", []))
+    figure = plot_learning_curves(detector, history if len(history) else None)
+    figure.savefig(run / "learning_curves.png", dpi=110, bbox_inches="tight")
+
+
+def _stage1_init(args, train_sets: list[Path], run: Path) -> Path | None:
+    """The stage-1 starting weights: none, an earlier run's checkpoint, or an exported ONNX detector made into one."""
+    if not args.init:
+        return None
+    init = Path(args.init)
+    if not init.is_file():
+        raise FishnbInputError(f"{init}: no such model file for --init (an ONNX detector or a stage-1 checkpoint .pt)")
+    if init.suffix.lower() != ".onnx":
+        return init
+    from fishnb.detect.letterbox import fit_batch, to_blob
+    from fishnb.train.from_onnx import checkpoints_from_onnx
+
+    items = read_dataset(train_sets[0])[:4]
+    images = [cv2.imread(str(item.image), cv2.IMREAD_COLOR) for item in items]
+    boxes = fit_batch([item.size for item in items], (args.imgsz, args.imgsz), 32)
+    stage1, _ = checkpoints_from_onnx(init, run / "init", list(to_blob([b.apply(im) for b, im in zip(boxes, images)])))
+    return stage1
 
 
 def _init_run(init: Path) -> dict | None:
@@ -141,15 +222,18 @@ def _init_run(init: Path) -> dict | None:
             "model": stage1.get("model"), "epochs": stage1.get("epochs"), "seconds": stage1.get("seconds")}
 
 
-def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, log) -> dict:
+def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, start_weights: Path, log) -> dict:
+    """Stage 2; the quality branch starts from ``start_weights`` when ``--init`` was an ONNX detector that had one."""
     from ultralytics import YOLO
 
     from fishnb.train.head import attach_quality_head
-    from fishnb.train.stage2 import anchor_quality_counts, cache_features, save_quality_head, train_quality_head
+    from fishnb.train.stage2 import anchor_quality_counts, cache_features, load_quality_head, save_quality_head, train_quality_head
 
     start = time.perf_counter()
     yolo = YOLO(stage1_weights)
     head = attach_quality_head(yolo.model)
+    if start_weights.is_file():
+        load_quality_head(head, start_weights)
     items = [item for folder in train_sets for item in read_dataset(folder)]
     if args.quality_images and len(items) > args.quality_images:
         chosen = np.random.default_rng(args.seed).choice(len(items), args.quality_images, replace=False)
@@ -174,17 +258,19 @@ def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, log) 
     }
 
 
-def _evaluate(model_path: Path, folders: list[Path], log) -> dict:
+def _evaluate(model_path: Path, keypoint_path: Path | None, folders: list[Path], log) -> dict:
     from fishnb.detect import load_detector
+    from fishnb.detect.topdown import load_keypoint_model
     from fishnb.train.evaluate import evaluate_detector
 
     model = load_detector(model_path)
+    keypoint_model = load_keypoint_model(keypoint_path) if keypoint_path is not None else None
     results = {}
     for folder in folders:
         start = time.perf_counter()
         description = describe_dataset(folder)
         name = description["scene"] or folder.name
-        metrics = evaluate_detector(model, read_dataset(folder))
+        metrics = evaluate_detector(model, read_dataset(folder), keypoint_model=keypoint_model)
         results[name] = {"dataset": description, **metrics, "seconds": round(time.perf_counter() - start, 1)}
         log(f"evaluation on {folder}: " + json.dumps({k: v for k, v in metrics.items() if not isinstance(v, list)}))
     return results
@@ -196,7 +282,7 @@ def _environment(args) -> dict:
 
     return {
         "fishnb_version": __version__,
-        "command": "python -m fishnb.train " + shlex.join(getattr(args, "argv", None) or sys.argv[1:]),
+        "command": summary_command(args),
         "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "argv"},
         "ultralytics": ultralytics.__version__,
         "torch": torch.__version__,
@@ -211,9 +297,17 @@ def _save(summary: dict, run: Path) -> None:
     (run / "summary.md").write_text(summary_markdown(summary))
 
 
-def _publish(run: Path, model_out: Path) -> None:
-    """Copy the model and its summary to ``model_out`` (``NAME.onnx``, ``NAME.json``, ``NAME.md``)."""
+def _publish(run: Path, model_out: Path, keypoint_path: Path) -> None:
+    """Copy the models and the summary to ``model_out`` (``NAME.onnx``, ``NAME.json``, ``NAME.md``) and the keypoint stage beside it.
+
+    The keypoint stage goes to ``fishnb-keypoints.onnx`` in the same folder
+    (the name :mod:`fishnb.detect.topdown` looks for).
+    """
+    from fishnb.detect.topdown import SHIPPED_KEYPOINT_MODEL
+
     model_out.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / "model.onnx", model_out)
+    if keypoint_path.is_file():
+        shutil.copyfile(keypoint_path, model_out.parent / SHIPPED_KEYPOINT_MODEL.name)
     shutil.copyfile(run / "summary.json", model_out.with_suffix(".json"))
     shutil.copyfile(run / "summary.md", model_out.with_suffix(".md"))

@@ -1,0 +1,112 @@
+"""The keypoint stage's crop geometry [Kp]: axis angles, crop transforms, pyramid sampling, mapping back."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from fishnb.detect.decode import Detections
+from fishnb.detect.topdown import CROP_SIZE, KeypointModel, axis_angles, crop_transforms, cut_crops, pyramid_level, refine_detections, to_image_px
+from fishnb.keypoints import KEYPOINTS
+
+
+def _along(angle_deg: float, length: float = 200.0, centre=(500.0, 400.0)) -> np.ndarray:
+    """Five keypoints evenly along a line at ``angle_deg`` through ``centre``."""
+    t = np.linspace(-0.5, 0.5, len(KEYPOINTS))[:, None] * length
+    direction = np.array([np.cos(np.deg2rad(angle_deg)), np.sin(np.deg2rad(angle_deg))])
+    return np.asarray(centre) + t * direction
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, -60.0, 89.0, 135.0])
+def test_the_axis_is_the_keypoints_principal_direction_without_a_sense(angle_deg):
+    keypoints = _along(angle_deg)[None]
+    box = np.concatenate([keypoints[0].min(0) - 10, keypoints[0].max(0) + 10])[None]
+    angle = np.rad2deg(axis_angles(box, keypoints)[0])
+    assert -90.0 <= angle < 90.0
+    assert np.isclose((angle - angle_deg + 90.0) % 180.0 - 90.0, 0.0, atol=1e-6)
+
+
+def test_bunched_or_missing_keypoints_fall_back_to_the_box_long_side():
+    bunched = np.full((2, len(KEYPOINTS), 2), 100.0) + np.random.default_rng(0).normal(0, 1, (2, len(KEYPOINTS), 2))
+    boxes = np.array([[0.0, 0.0, 300.0, 80.0], [0.0, 0.0, 60.0, 250.0]])
+    np.testing.assert_allclose(axis_angles(boxes, bunched), [0.0, -np.pi / 2])
+    missing = np.full((1, len(KEYPOINTS), 2), np.nan)
+    assert axis_angles(boxes[:1], missing)[0] == 0.0
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 25.0, -70.0])
+def test_crop_transforms_put_the_box_centre_in_the_middle_and_the_axis_along_the_width(angle_deg):
+    box = np.array([[100.0, 200.0, 420.0, 330.0]])
+    angle = np.deg2rad([angle_deg])
+    transform = crop_transforms(box, angle)[0]
+    width, height = CROP_SIZE
+    middle = to_image_px(np.array([[[(width - 1) / 2, (height - 1) / 2]]]), transform[None])[0, 0]
+    np.testing.assert_allclose(middle, [260.0, 265.0], atol=1e-9)
+    step = to_image_px(np.array([[[(width - 1) / 2 + 1, (height - 1) / 2]]]), transform[None])[0, 0] - middle
+    scale = np.hypot(*step)
+    np.testing.assert_allclose(step / scale, [np.cos(angle[0]), np.sin(angle[0])], atol=1e-12)
+    extent = abs(320 * np.cos(angle[0])) + abs(130 * np.sin(angle[0]))
+    np.testing.assert_allclose(scale * width, 1.25 * extent, rtol=1e-12)
+
+
+def test_crops_sample_the_image_where_the_transform_says():
+    height, width = 600, 800
+    ys, xs = np.mgrid[0:height, 0:width]
+    image = np.stack([(xs * 0.3) % 256, (ys * 0.4) % 256, np.full_like(xs, 50)], -1).astype(np.uint8)
+    box = np.array([[300.0, 250.0, 460.0, 330.0]])  # 1.25 x 160 / 192 px: about 1 px per crop px, level 0
+    transform = crop_transforms(box, np.deg2rad([20.0]))
+    assert pyramid_level(transform)[0] == 0
+    crop = cut_crops(image, transform)[0]
+    for x, y in [(5, 5), (100, 40), (180, 70)]:
+        u, v = to_image_px(np.array([[[x, y]]], float), transform)[0, 0]
+        assert abs(float(crop[y, x, 0]) - 0.3 * u) < 1.0 and abs(float(crop[y, x, 1]) - 0.4 * v) < 1.0
+
+
+def test_large_fish_are_cut_from_a_pyramid_level_without_moving():
+    height, width = 1600, 2000
+    ys, xs = np.mgrid[0:height, 0:width]
+    image = np.stack([xs * 0.1, ys * 0.1, np.zeros_like(xs)], -1).astype(np.uint8)  # smooth ramps survive pyrDown
+    box = np.array([[200.0, 300.0, 1400.0, 700.0]])
+    transform = crop_transforms(box, np.zeros(1))
+    assert pyramid_level(transform)[0] == 2
+    crop = cut_crops(image, transform)[0].astype(float)
+    centre = to_image_px(np.array([[[96.0, 40.0]]]), transform)[0, 0]
+    assert abs(crop[40, 96, 0] - 0.1 * centre[0]) < 1.5 and abs(crop[40, 96, 1] - 0.1 * centre[1]) < 1.5
+
+
+def test_crops_outside_the_image_are_grey():
+    image = np.zeros((100, 100, 3), np.uint8)
+    crop = cut_crops(image, crop_transforms(np.array([[500.0, 500.0, 600.0, 540.0]]), np.zeros(1)))[0]
+    assert (crop == 114).all()
+
+
+@dataclass
+class _Session:
+    """Stands in for onnxruntime: every crop's keypoints at fixed crop pixels."""
+
+    points: np.ndarray
+
+    def run(self, _, feeds):
+        n = len(next(iter(feeds.values())))
+        return [np.repeat(self.points[None], n, 0).astype(np.float32), np.zeros((n, len(KEYPOINTS), 2), np.float32),
+                np.full((n, len(KEYPOINTS)), 3.0, np.float32), np.tile(np.float32([0.0, 0.0, np.log(8.0)]), (n, 1))]
+
+
+def test_refined_detections_map_the_network_output_back_to_image_pixels():
+    width, height = CROP_SIZE
+    points = np.array([[10.0, (height - 1) / 2], [30.0, 35.0], [90.0, 20.0], [95.0, 60.0], [width - 11.0, (height - 1) / 2]])
+    model = KeypointModel(_Session(points), None, "crops", CROP_SIZE, 1.25)
+    keypoints = _along(30.0)[None]
+    boxes = np.concatenate([keypoints[0].min(0) - 5, keypoints[0].max(0) + 5])[None]
+    detections = Detections(boxes, np.ones(1), np.zeros(1, int), keypoints, np.ones((1, 5)), np.tile([0.0, 0.0, 1.0], (1, 1)))
+    image = np.zeros((800, 1000, 3), np.uint8)
+    nothing = Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, int), np.zeros((0, 5, 2)), np.zeros((0, 5)), np.zeros((0, 3)))
+    refined, empty = refine_detections(model, [image, image], [detections, nothing])
+    transform = crop_transforms(boxes, axis_angles(boxes, keypoints))
+    np.testing.assert_allclose(refined.keypoints_px, to_image_px(points[None], transform))
+    scale = np.hypot(transform[0, 0, 0], transform[0, 1, 0])
+    np.testing.assert_allclose(refined.keypoint_sd_px, scale * np.sqrt(2.0))  # Laplace scales of 1 crop px per axis
+    assert np.all(refined.keypoint_conf > 0.95) and len(empty) == 0
+    np.testing.assert_allclose(refined.quality_prob, [[0.1, 0.1, 0.8]], rtol=1e-6)
+    # the crop's left end, along the 30 degree axis, is the lower-left end of the fish
+    assert refined.keypoints_px[0, 0, 0] < refined.keypoints_px[0, 4, 0]
