@@ -4,23 +4,75 @@ Each subcommand is a pair of functions here: ``_add_NAME(subparsers)``
 declares its options, ``_run_NAME(args, timer)`` does the work with the
 library's functions (imported inside, so that ``fishnb --help`` is quick).
 Bad input raises :class:`fishnb.errors.FishnbInputError`; ``main`` prints its
-message without a traceback and returns 2.  ``--timings`` on any subcommand
-prints how long each stage took (``--timings-json FILE`` writes it).
+message without a traceback and returns 2, as it does for an option that
+argparse refuses (every numeric option has a range, :func:`fishnb.validate.number`).
+Every output is claimed first (:func:`fishnb.output.claim`): checked, locked,
+written atomically and recorded with the options and inputs that made it.
+``--timings`` on any subcommand prints how long each stage took
+(``--timings-json FILE`` writes it).
 """
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from fishnb.errors import FishnbInputError
+from fishnb.rig import INDEX_RANGES
 from fishnb.timing import StageTimer
+from fishnb.validate import iso_date, iso_timestamp, number
+
+PROBABILITY = number(0, 1, low_open=True)
+SEED = number(0, 2**32 - 1, integer=True)
+PIXELS = number(0, 100)
+# Options that do not change what a command writes: they stay out of its outputs' records.
+_NOT_SETTINGS = frozenset({"command", "run", "out", "viame", "timings", "timings_json", "overwrite", "no_resume", "no_progress", "workers"})
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error message (and exit status 2), like every other fishnb error."""
+
+    def error(self, message):
+        print(f"{self.prog}: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
 
 
 def _common() -> argparse.ArgumentParser:
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("--timings", action="store_true", help="print the time each stage took")
     common.add_argument("--timings-json", type=Path, metavar="FILE", help="write the stage timings as JSON")
+    common.add_argument("--overwrite", action="store_true",
+                        help="replace an output made with other options or inputs (only files fishnb wrote are deleted)")
     return common
+
+
+def _provenance(args, reads=()):
+    """What makes this command's outputs: its option values, and its path options (not outputs) as inputs.
+
+    ``reads`` names path options whose files are tracked elsewhere (the
+    pairs of a resumable table): they are checked against the outputs only.
+    """
+    from fishnb.output import Provenance
+
+    settings, inputs, paths = {}, {}, []
+    for name, value in sorted(vars(args).items()):
+        if name in _NOT_SETTINGS:
+            continue
+        is_path = isinstance(value, Path) or (isinstance(value, list) and value and all(isinstance(v, Path) for v in value))
+        if is_path and name in reads:
+            paths.append(value)
+        else:
+            (inputs if is_path else settings)[name] = value
+    return Provenance(f"fishnb {args.command}", settings, inputs, tuple(paths))
+
+
+def _claim(args, path: Path, folder: bool = False):
+    """Claim an output of this command (:func:`fishnb.output.claim`), replaceable with ``--overwrite``."""
+    from fishnb.output import claim
+
+    return claim(path, _provenance(args), folder=folder, overwrite=args.overwrite)
 
 
 def _add_lengths(sub, common):
@@ -61,18 +113,20 @@ def _run_lengths(args, timer: StageTimer) -> int:
     from fishnb.formats.detect import load_calibration, read_stereo_keypoints
     from fishnb.formats.viame import write_viame
     from fishnb.lengths import measure_lengths
+    from fishnb.output import write_table
 
-    with timer.stage("read"):
-        rig = load_calibration(args.rig)
-        keypoints = read_stereo_keypoints(args.keypoints, args.landmarks)
-    print(f"rig: {CALIBRATION_KINDS[calibration_kind(args.rig)]}; keypoints: {KEYPOINT_KINDS[keypoints_kind(args.keypoints)]}")
-    with timer.stage("triangulate"):
-        lengths = measure_lengths(rig, keypoints, refine=args.refine)
-    with timer.stage("write"):
-        _write_table(lengths, args.out)
-        if args.viame is not None:
-            paths = write_viame(keypoints, lengths, args.viame)
-            print(f"VIAME CSV for DIVE -> {paths[0]}, {paths[1]}")
+    with _claim(args, args.out), _claim(args, args.viame, folder=True) if args.viame else contextlib.nullcontext():
+        with timer.stage("read"):
+            rig = load_calibration(args.rig)
+            keypoints = read_stereo_keypoints(args.keypoints, args.landmarks)
+        print(f"rig: {CALIBRATION_KINDS[calibration_kind(args.rig)]}; keypoints: {KEYPOINT_KINDS[keypoints_kind(args.keypoints)]}")
+        with timer.stage("triangulate"):
+            lengths = measure_lengths(rig, keypoints, refine=args.refine)
+        with timer.stage("write"):
+            write_table(lengths, args.out)
+            if args.viame is not None:
+                paths = write_viame(keypoints, lengths, args.viame)
+                print(f"VIAME CSV for DIVE -> {paths[0]}, {paths[1]}")
     measured = lengths["length_mm"].notna()
     print(f"{measured.sum()} of {len(lengths)} fish measured -> {args.out}")
     if measured.any():
@@ -81,15 +135,6 @@ def _run_lengths(args, timer: StageTimer) -> int:
     for _, row in lengths[~measured].iterrows():
         print(f"  {row['fish']}: {row['reason']}")
     return 0
-
-
-def _write_table(table, path: Path) -> None:
-    """Write CSV, or Parquet when the name ends in ``.parquet``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix == ".parquet":
-        table.to_parquet(path, index=False)
-    else:
-        table.to_csv(path, index=False)
 
 
 def _add_detect(sub, common):
@@ -102,9 +147,9 @@ def _add_detect(sub, common):
     p.add_argument("images", nargs="+", type=Path, help="image files; give a pair's left and right image next to each other")
     p.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx)")
     p.add_argument("--out", required=True, type=Path, help="output CSV (or .parquet), one row per detection")
-    p.add_argument("--conf", type=float, default=0.25, help="minimum detection score (default %(default)s)")
-    p.add_argument("--iou", type=float, default=0.7, help="NMS IoU threshold (default %(default)s)")
-    p.add_argument("--batch", type=int, default=2, help="images per network call (default %(default)s: one stereo pair)")
+    p.add_argument("--conf", type=PROBABILITY, default=0.25, help="minimum detection score, in (0, 1] (default %(default)s)")
+    p.add_argument("--iou", type=PROBABILITY, default=0.7, help="NMS IoU threshold, in (0, 1] (default %(default)s)")
+    p.add_argument("--batch", type=number(1, 256, integer=True), default=2, help="images per network call (default %(default)s: one stereo pair)")
     p.add_argument("--without-quality", action="store_true", help="run a model that has no quality head (quality 'unknown')")
     _add_keypoint_model_option(p)
     p.set_defaults(run=_run_detect)
@@ -113,15 +158,16 @@ def _add_detect(sub, common):
 def _run_detect(args, timer: StageTimer) -> int:
     from fishnb.detect import detect, load_detector
     from fishnb.detect.topdown import load_keypoint_model
+    from fishnb.output import write_table
 
-    with timer.stage("load model"):
-        model = load_detector(args.model, allow_without_quality=args.without_quality)
-        keypoint_model = _keypoint_model(args)
-        keypoint_model = load_keypoint_model(keypoint_model) if keypoint_model is not False else None
-    table = detect(model, args.images, conf=args.conf, iou=args.iou, batch_size=args.batch, timer=timer, progress=len(args.images) > 4,
-                   keypoint_model=keypoint_model)
-    with timer.stage("write"):
-        _write_table(table, args.out)
+    with _claim(args, args.out):
+        with timer.stage("load model"):
+            model = load_detector(args.model, allow_without_quality=args.without_quality)
+            keypoint_model = load_keypoint_model(args.keypoint_model) if args.keypoint_model is not False else None
+        table = detect(model, args.images, conf=args.conf, iou=args.iou, batch_size=args.batch, timer=timer, progress=len(args.images) > 4,
+                       keypoint_model=keypoint_model)
+        with timer.stage("write"):
+            write_table(table, args.out)
     mix = ", ".join(f"{quality} {n}" for quality, n in table["quality"].value_counts().items())
     print(f"{len(table)} detections in {len(args.images)} images ({mix or 'none'}) -> {args.out}")
     return 0
@@ -138,11 +184,11 @@ def _add_calibrate(sub, common):
     )
     p.add_argument("directory", type=Path, metavar="DIR", help="calibration folder")
     p.add_argument("--board", required=True, metavar="COLSxROWS", help="inner corners of the checkerboard, e.g. 9x6")
-    p.add_argument("--square-mm", required=True, type=float, help="side of one square (mm)")
-    p.add_argument("--glass-thickness-mm", required=True, type=float, help="measured glass thickness (mm; 0 for a bare water surface)")
-    p.add_argument("--n-glass", type=float, default=1.5, help="refractive index of the glass (default 1.5)")
-    p.add_argument("--n-water", type=float, default=1.333, help="refractive index of the water (default 1.333: fresh, 20 C)")
-    p.add_argument("--glass-distance-mm", type=float, metavar="GUESS", help="rough camera-glass distance; searched for when omitted")
+    p.add_argument("--square-mm", required=True, type=number(0, 1000, low_open=True), help="side of one square (mm)")
+    p.add_argument("--glass-thickness-mm", required=True, type=number(0, 100), help="measured glass thickness (mm; 0 for a bare water surface)")
+    p.add_argument("--n-glass", type=number(*INDEX_RANGES["n_glass"]), default=1.5, help="refractive index of the glass (default 1.5)")
+    p.add_argument("--n-water", type=number(*INDEX_RANGES["n_water"]), default=1.333, help="refractive index of the water (default 1.333: fresh, 20 C)")
+    p.add_argument("--glass-distance-mm", type=number(0, 10000, low_open=True), metavar="GUESS", help="rough camera-glass distance; searched for when omitted")
     p.add_argument("--free-intrinsics", action="store_true", help="refine focal lengths, principal points and distortion under water too")
     p.add_argument("--loss", choices=("huber", "cauchy", "linear"), default="huber", help="robust loss for stray corners (default huber)")
     p.add_argument("--out", required=True, type=Path, metavar="RIG.json", help="where to write the rig (the report under 'calibration')")
@@ -157,18 +203,15 @@ def _run_calibrate(args, timer: StageTimer) -> int:
     from fishnb.rig import save_rig
 
     board = Board.parse(args.board, args.square_mm)
-    if args.glass_thickness_mm < 0:
-        raise FishnbInputError(f"--glass-thickness-mm must be >= 0, got {args.glass_thickness_mm}")
-    if not (1.0 <= args.n_glass < 3.0 and 1.0 <= args.n_water < 2.0):
-        raise FishnbInputError(f"--n-glass {args.n_glass} / --n-water {args.n_water}: refractive indices must lie between 1 and 2-3")
-    result = calibrate_folder(
-        args.directory, board, args.glass_thickness_mm, args.n_glass, args.n_water,
-        distance_guess_mm=args.glass_distance_mm, options=Options(free_intrinsics=args.free_intrinsics, loss=args.loss),
-        progress=not args.no_progress, timer=timer,
-    )
-    with timer.stage("write"):
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        save_rig(result.rig, args.out)
+    # The output is checked before the calibration's minute of work, not after.
+    with _claim(args, args.out):
+        result = calibrate_folder(
+            args.directory, board, args.glass_thickness_mm, args.n_glass, args.n_water,
+            distance_guess_mm=args.glass_distance_mm, options=Options(free_intrinsics=args.free_intrinsics, loss=args.loss),
+            progress=not args.no_progress, timer=timer,
+        )
+        with timer.stage("write"):
+            save_rig(result.rig, args.out)
     print(summary(result.rig.extra["calibration"]))
     print(f"rig -> {args.out}")
     return 0
@@ -179,16 +222,18 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels, e.g. 2448x2048, not {text!r}") from None
-    if w < 64 or h < 64:
-        raise argparse.ArgumentTypeError(f"images must be at least 64x64 px, not {text}")
+    if not (64 <= w <= 20000 and 64 <= h <= 20000):
+        raise argparse.ArgumentTypeError(f"images must be 64 to 20000 px wide and high, not {text}")
     return w, h
 
 
-def _int_range(text: str) -> tuple[int, int]:
+def _fish_range(text: str) -> tuple[int, int]:
     try:
         low, high = (int(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected MIN,MAX, e.g. 20,50, not {text!r}") from None
+    if not 1 <= low <= high <= 500:
+        raise argparse.ArgumentTypeError(f"--fish MIN,MAX needs 1 <= MIN <= MAX <= 500, not {text!r}")
     return low, high
 
 
@@ -202,26 +247,25 @@ def _add_synth(sub, common):
     )
     p.add_argument("--out", required=True, type=Path, help="dataset folder to write")
     p.add_argument("--scene", default="noBG", help="noBG (plants, gravel, busy back wall) or wBG (white paper on the back wall)")
-    p.add_argument("--pairs", type=int, default=4, help="stereo pairs in all (default %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same dataset (default %(default)s)")
-    p.add_argument("--sessions", type=int, default=1, help="dated recording sessions the pairs are split over (default %(default)s)")
-    p.add_argument("--days-between", type=float, default=14.0, help="days between sessions (default %(default)s)")
-    p.add_argument("--start-date", default="2025-03-03", help="ISO date of the first session (default %(default)s)")
-    p.add_argument("--frames", type=int, default=1, help="consecutive frames per clip, in which the fish swim on (default %(default)s)")
-    p.add_argument("--fps", type=float, default=4.0, help="frame rate within a clip (default %(default)s)")
+    p.add_argument("--pairs", type=number(1, 100_000, integer=True), default=4, help="stereo pairs in all (default %(default)s)")
+    p.add_argument("--seed", type=SEED, default=0, help="random seed; the same seed gives the same dataset (default %(default)s)")
+    p.add_argument("--sessions", type=number(1, 1000, integer=True), default=1, help="dated recording sessions the pairs are split over (default %(default)s)")
+    p.add_argument("--days-between", type=number(0, 3650), default=14.0, help="days between sessions (default %(default)s)")
+    p.add_argument("--start-date", type=iso_date, default="2025-03-03", help="ISO date of the first session (default %(default)s)")
+    p.add_argument("--frames", type=number(1, 1000, integer=True), default=1, help="consecutive frames per clip, in which the fish swim on (default %(default)s)")
+    p.add_argument("--fps", type=number(0, 1000, low_open=True), default=4.0, help="frame rate within a clip (default %(default)s)")
     p.add_argument(
-        "--fish", type=_int_range, default=(30, 70), metavar="MIN,MAX",
+        "--fish", type=_fish_range, default=(30, 70), metavar="MIN,MAX",
         help="fish placed in the cameras' view per clip; about 80%% are labelled (default 30,70: about 20-50 labelled)",
     )
-    p.add_argument("--population", type=int, default=0, help="fish in the tank (default: max(60, 1.5 x MAX))")
+    p.add_argument("--population", type=number(0, 10_000, integer=True), default=0, help="fish in the tank (default: max(60, 1.5 x MAX))")
     p.add_argument("--size", type=_size, default=None, metavar="WxH", help="image size; the rig's sensors are resampled (default: the rig's)")
     p.add_argument("--rig", type=Path, default=None, help="rig.json to render with (default: a random rig of the paper's family from the seed)")
     p.add_argument("--image-format", default="png", choices=("png", "jpg"), help="image files (default %(default)s; jpg is ~10x smaller)")
-    p.add_argument("--jpeg-quality", type=int, default=92, help="JPEG quality (default %(default)s)")
-    p.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
+    p.add_argument("--jpeg-quality", type=number(1, 100, integer=True), default=92, help="JPEG quality, 1 to 100 (default %(default)s)")
     p.add_argument("--keypoints-only", action="store_true", help="write only rig.json, keypoints.csv and lengths_true.csv for `fishnb lengths`")
-    p.add_argument("--noise-px", type=float, default=0.0, help="with --keypoints-only: Gaussian keypoint noise (px)")
-    p.add_argument("--workers", type=int, default=None, help="processes rendering in parallel (default: 1 below 8 pairs, else 2)")
+    p.add_argument("--noise-px", type=PIXELS, default=0.0, help="with --keypoints-only: Gaussian keypoint noise (px)")
+    p.add_argument("--workers", type=number(1, 64, integer=True), default=None, help="processes rendering in parallel (default: 1 below 8 pairs, else 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_synth)
 
@@ -229,7 +273,7 @@ def _add_synth(sub, common):
 def _run_synth(args, timer: StageTimer) -> int:
     from fishnb.rig import load_rig
     from fishnb.synth.dataset import SynthOptions, synthesize
-    from fishnb.synth.keypoints import write_keypoint_sample
+    from fishnb.synth.keypoints import KEYPOINT_SAMPLE_FILES, write_keypoint_sample
     from fishnb.synth.rig import random_rig, scaled_rig
 
     with timer.stage("rig"):
@@ -241,7 +285,8 @@ def _run_synth(args, timer: StageTimer) -> int:
 
         rig = rig or random_rig(np.random.default_rng([args.seed, 0]))
         rig = scaled_rig(rig, args.size) if args.size else rig
-        with timer.stage("keypoints"):
+        with _claim(args, args.out, folder=True) as target, timer.stage("keypoints"):
+            target.plan(KEYPOINT_SAMPLE_FILES)
             truth = write_keypoint_sample(args.out, rig, n_fish=max(args.fish[0], 1), seed=args.seed, noise_px=args.noise_px)
         print(f"{len(truth)} fish -> {args.out}/keypoints.csv (rig.json, lengths_true.csv beside it)")
         return 0
@@ -252,7 +297,8 @@ def _run_synth(args, timer: StageTimer) -> int:
     )
     with timer.stage("synth"):
         stats = synthesize(
-            args.out, options, rig=rig, size=args.size, overwrite=args.overwrite, progress=not args.no_progress, timer=timer, workers=args.workers
+            args.out, options, rig=rig, size=args.size, overwrite=args.overwrite, progress=not args.no_progress, timer=timer, workers=args.workers,
+            provenance=_provenance(args),
         )
     seconds = timer.seconds["synth"]
     left = stats["left"]
@@ -275,28 +321,26 @@ def _add_growth(sub, common):
     p.add_argument("--out", required=True, type=Path, help="folder for growth_fit.json, sessions.csv, tracks.csv, figures, report.md")
     p.add_argument("--group", default=None, metavar="COLUMN|file", help="compare groups: a column naming the tank/group, or 'file' for one group per table")
     p.add_argument("--min-quality", default="high", choices=("low", "medium", "high", "off"), help="quality class both views need (default %(default)s)")
-    p.add_argument("--min-aspect", type=float, default=1.5, help="minimum box aspect w/h in both views; 0 = off (default %(default)s)")
-    p.add_argument("--min-angle", type=float, default=45.0, help="minimum angle (deg) of the fish's axis to the optical axis; 0 = off (default %(default)s)")
-    p.add_argument("--max-reprojection", type=float, default=None, metavar="PX", help="drop measurements with a larger reprojection error (default: off)")
+    p.add_argument("--min-aspect", type=number(0, 100), default=1.5, help="minimum box aspect w/h in both views; 0 = off (default %(default)s)")
+    p.add_argument("--min-angle", type=number(0, 90), default=45.0, help="minimum angle (deg) of the fish's axis to the optical axis; 0 = off (default %(default)s)")
+    p.add_argument("--max-reprojection", type=number(0, 10_000, low_open=True), default=None, metavar="PX", help="drop measurements with a larger reprojection error (default: off)")
     p.add_argument("--no-link", action="store_true", help="do not link frames into tracks (each measurement counts alone)")
-    p.add_argument("--max-step-mm", type=float, default=40.0, help="track linking: body-centre move per frame (default %(default)s, for ~4 fps)")
-    p.add_argument("--max-turn-deg", type=float, default=30.0, help="track linking: turn of the fish's axis per frame (default %(default)s)")
-    p.add_argument("--max-gap", type=int, default=2, help="track linking: frames a fish may be missed inside a track (default %(default)s)")
-    p.add_argument("--min-tracks", type=int, default=5, help="tracks a session needs to enter the fit (default %(default)s)")
-    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples per session (default %(default)s)")
-    p.add_argument("--fit-bootstrap", type=int, default=200, help="bootstrap refits of the growth curve (default %(default)s)")
-    p.add_argument("--anomaly-z", type=float, default=2.5, help="z-score beyond which a session is flagged (default %(default)s)")
+    p.add_argument("--max-step-mm", type=number(0, 10_000, low_open=True), default=40.0, help="track linking: body-centre move per frame (default %(default)s, for ~4 fps)")
+    p.add_argument("--max-turn-deg", type=number(0, 180, low_open=True), default=30.0, help="track linking: turn of the fish's axis per frame (default %(default)s)")
+    p.add_argument("--max-gap", type=number(0, 1000, integer=True), default=2, help="track linking: frames a fish may be missed inside a track (default %(default)s)")
+    p.add_argument("--min-tracks", type=number(1, 100_000, integer=True), default=5, help="tracks a session needs to enter the fit (default %(default)s)")
+    p.add_argument("--bootstrap", type=number(20, 100_000, integer=True), default=1000, help="bootstrap resamples per session, at least 20 (default %(default)s)")
+    p.add_argument("--fit-bootstrap", type=number(0, 100_000, integer=True), default=200, help="bootstrap refits of the growth curve (default %(default)s)")
+    p.add_argument("--anomaly-z", type=number(0, 100, low_open=True), default=2.5, help="z-score beyond which a session is flagged (default %(default)s)")
     p.add_argument("--absolute-sigma", action="store_true", help="trust the session errors (never scale them by chi2/dof)")
-    p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default %(default)s)")
+    p.add_argument("--seed", type=SEED, default=0, help="bootstrap seed (default %(default)s)")
     p.set_defaults(run=_run_growth)
 
 
 def _run_growth(args, timer: StageTimer) -> int:
     from fishnb.growth import GrowthOptions, MeasurementFilters, SessionOptions, TrackOptions, analyse_growth, read_measurements
-    from fishnb.growth.report import summary_lines, write_growth_outputs
+    from fishnb.growth.report import OUTPUT_FILES, summary_lines, write_growth_outputs
 
-    if args.bootstrap < 20 or args.fit_bootstrap < 0 or args.min_tracks < 1 or args.max_gap < 0:
-        raise FishnbInputError("--bootstrap must be at least 20, --fit-bootstrap and --max-gap not negative, --min-tracks at least 1")
     options = GrowthOptions(
         filters=MeasurementFilters(
             min_quality=None if args.min_quality == "off" else args.min_quality, min_box_aspect=args.min_aspect or None,
@@ -306,13 +350,15 @@ def _run_growth(args, timer: StageTimer) -> int:
         sessions=SessionOptions(n_boot=args.bootstrap, seed=args.seed, min_tracks=args.min_tracks),
         fit_bootstrap=args.fit_bootstrap, absolute_sigma=args.absolute_sigma, anomaly_z=args.anomaly_z,
     )
-    with timer.stage("read"):
-        table = read_measurements(args.tables, args.group)
-    print(f"read {len(table)} rows from {len(args.tables)} table(s); groups: {', '.join(table['group'].unique())}", flush=True)
-    with timer.stage("analyse"):
-        analysis = analyse_growth(table, options, progress=lambda line: print(f"  {line} ...", flush=True))
-    with timer.stage("write"):
-        paths = write_growth_outputs(analysis, args.out)
+    with _claim(args, args.out, folder=True) as target:
+        target.plan(OUTPUT_FILES)
+        with timer.stage("read"):
+            table = read_measurements(args.tables, args.group)
+        print(f"read {len(table)} rows from {len(args.tables)} table(s); groups: {', '.join(table['group'].unique())}", flush=True)
+        with timer.stage("analyse"):
+            analysis = analyse_growth(table, options, progress=lambda line: print(f"  {line} ...", flush=True))
+        with timer.stage("write"):
+            paths = write_growth_outputs(analysis, args.out)
     print("\n".join(summary_lines(analysis)))
     print(f"-> {args.out}/: {', '.join(paths)}")
     return 0
@@ -321,24 +367,24 @@ def _run_growth(args, timer: StageTimer) -> int:
 def _add_detector_options(p):
     source = p.add_mutually_exclusive_group()
     source.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx)")
-    source.add_argument("--oracle-noise-px", type=float, metavar="SIGMA", default=None,
+    source.add_argument("--oracle-noise-px", type=PIXELS, metavar="SIGMA", default=None,
                         help="instead of the network, ground-truth keypoints (truth.csv) with Gaussian noise of SIGMA px")
     _add_keypoint_model_option(p)
-    p.add_argument("--conf", type=float, default=0.25, help="minimum detection score (default %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the oracle's noise (default %(default)s)")
-    p.add_argument("--max-reprojection-px", type=float, default=None, metavar="PX",
+    p.add_argument("--conf", type=PROBABILITY, default=0.25, help="minimum detection score, in (0, 1] (default %(default)s)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the oracle's noise (default %(default)s)")
+    p.add_argument("--max-reprojection-px", type=number(0, 10_000, low_open=True), default=None, metavar="PX",
                    help="also drop matches whose keypoints miss each other by more than PX (RMS reprojection; default: off, as the paper)")
 
 
 def _add_keypoint_model_option(p):
-    p.add_argument("--keypoint-model", default=None, metavar="ONNX|none",
+    p.add_argument("--keypoint-model", type=_keypoint_model, default=None, metavar="ONNX|none",
                    help="the keypoint stage [Kp] that finds each fish's keypoints again at full resolution (default: the shipped "
                         "data/models/fishnb-keypoints.onnx; 'none': the detector's own keypoints)")
 
 
-def _keypoint_model(args):
-    """The ``--keypoint-model`` value as :class:`fishnb.stereo.run.OnnxDetector` takes it (``False``: none)."""
-    return False if str(args.keypoint_model).lower() == "none" else args.keypoint_model
+def _keypoint_model(text: str):
+    """``--keypoint-model`` as :class:`fishnb.stereo.run.OnnxDetector` takes it: a path, or ``False`` for none."""
+    return False if text.lower() == "none" else Path(text)
 
 
 def _pipeline_config(args, components: str | None = None):
@@ -347,14 +393,16 @@ def _pipeline_config(args, components: str | None = None):
     from fishnb.stereo.config import PipelineConfig
 
     config = PipelineConfig() if components is None else PipelineConfig().with_components(components)
-    return replace(config, max_reprojection_px=args.max_reprojection_px, keypoint_stage=_keypoint_model(args) is not False)
+    # The oracle's keypoints are the truth: it has no keypoint stage.
+    keypoint_stage = args.keypoint_model is not False and args.oracle_noise_px is None
+    return replace(config, max_reprojection_px=args.max_reprojection_px, keypoint_stage=keypoint_stage)
 
 
 def _detector(args, folder: Path | None):
     from fishnb.stereo.run import OnnxDetector
 
     if args.oracle_noise_px is None:
-        return OnnxDetector(args.model, conf=args.conf, keypoint_model=_keypoint_model(args))
+        return OnnxDetector(args.model, conf=args.conf, keypoint_model=args.keypoint_model)
     from fishnb.detect.oracle import OracleDetector
     from fishnb.evaluate import read_truth
 
@@ -378,8 +426,8 @@ def _add_measure(sub, common):
     p.add_argument("--pairs", type=Path, metavar="DIR", help="a folder of pairs: images/left + images/right (or left/ + right/)")
     p.add_argument("--out", required=True, type=Path, help="output CSV (rows appended pair by pair; .parquet written at the end)")
     p.add_argument("--filters", default="Qu,Di", help="components to use, any of Qu,Te,Di or none (default %(default)s)")
-    p.add_argument("--session", default="", help="session date (ISO) for these pairs, if the folder's meta.json has none")
-    p.add_argument("--no-resume", action="store_true", help="start again instead of skipping pairs already in --out")
+    p.add_argument("--session", type=iso_timestamp, default=None, help="session date (ISO) for these pairs, if the folder's meta.json has none")
+    p.add_argument("--no-resume", action="store_true", help="start again instead of skipping the pairs already in --out (replaces only a table fishnb wrote)")
     p.set_defaults(run=_run_measure)
 
 
@@ -388,6 +436,7 @@ def _run_measure(args, timer: StageTimer) -> int:
 
     from fishnb.rig import load_rig
     from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs
+    from fishnb.validate import check_distinct
 
     if (args.pairs is None) == (args.left is None and args.right is None):
         raise FishnbInputError("give either --left L.png --right R.png or --pairs DIR")
@@ -401,17 +450,14 @@ def _run_measure(args, timer: StageTimer) -> int:
         else:
             if args.rig is None:
                 raise FishnbInputError("--rig RIG.json is needed with --left/--right")
+            check_distinct((args.left, args.right), "stereo image (--left, --right)")
             pairs = [StereoPair(args.left.stem, args.left, args.right)]
             rig = load_rig(args.rig)
         if args.session:
             pairs = [p if p.session else replace(p, session=args.session) for p in pairs]
         detector = _detector(args, args.pairs)
-    parquet = args.out.suffix == ".parquet"
-    target = args.out.with_suffix(".partial.csv") if parquet else args.out
-    rows = measure_pairs(rig, pairs, detector, target, config, timer, progress=True, resume=not args.no_resume)
-    if parquet:
-        rows.to_parquet(args.out, index=False)
-        target.unlink()
+    rows = measure_pairs(rig, pairs, detector, args.out, config, timer, progress=True, resume=not args.no_resume,
+                         provenance=_provenance(args, reads=("pairs", "left", "right")), overwrite=args.overwrite)
     measured = rows[rows["status"] == "measured"] if len(rows) else rows
     print(f"{len(pairs)} pair(s), {len(rows)} matched fish, {len(measured)} measured with {config.components} -> {args.out}")
     if len(measured):
@@ -442,15 +488,16 @@ def _run_ablate(args, timer: StageTimer) -> int:
     from fishnb.evaluate import ablate, ablation_text, detect_dataset, scene_confusion, write_ablation
 
     summaries, measurements, confusions = [], [], []
-    for folder in args.datasets:
-        cache = detect_dataset(folder, _detector(args, folder), timer)
-        rows, measured = ablate([cache], _pipeline_config(args), timer=timer)
-        summaries.append(rows)
-        measurements.append(measured)
-        confusions.append(scene_confusion(cache))
-        # Everything so far is written after each dataset: an interrupted run keeps the datasets it finished.
-        write_ablation(args.out, pd.concat(summaries, ignore_index=True), pd.concat(measurements, ignore_index=True), pd.concat(confusions))
-    timer.write_json(args.out / "timings.json")
+    with _claim(args, args.out, folder=True):
+        for folder in args.datasets:
+            cache = detect_dataset(folder, _detector(args, folder), timer)
+            rows, measured = ablate([cache], _pipeline_config(args), timer=timer)
+            summaries.append(rows)
+            measurements.append(measured)
+            confusions.append(scene_confusion(cache))
+            # Everything so far is written after each dataset: an interrupted run keeps the datasets it finished.
+            write_ablation(args.out, pd.concat(summaries, ignore_index=True), pd.concat(measurements, ignore_index=True), pd.concat(confusions))
+        timer.write_json(args.out / "timings.json")
     print(ablation_text(pd.concat(summaries, ignore_index=True)))
     print(f"-> {args.out}/ablation.csv, measurements.csv, quality_confusion.csv, ablation_*.png, timings.json")
     return 0
@@ -476,13 +523,17 @@ def _run_demo(args, timer: StageTimer) -> int:
     from fishnb.demo import run_demo
 
     start = time.perf_counter()
-    results = run_demo(args.out, args.model, timer=timer, keypoint_model=_keypoint_model(args))
+    with _claim(args, args.out, folder=True):
+        results = run_demo(args.out, args.model, timer=timer, keypoint_model=args.keypoint_model)
     print(f"\n== fishnb demo done in {time.perf_counter() - start:.0f} s -> {args.out}/")
     for scene in ("noBG", "wBG"):
         if f"{scene}_rmse_mm" in results:
             print(f"  {scene}, Qu+Di: length RMSE {results[f'{scene}_rmse_mm']:.2f} mm, bad matches {results[f'{scene}_bad_match_pct']:.1f} %, "
                   f"{results[f'{scene}_n_measured']:.0f} fish measured")
     print("  " + _growth_headline(results))
+    if results.get("session_median_max_error_mm") is not None:
+        print(f"  {results['sessions_fitted']} sessions in the fit, their medians at most {results['session_median_max_error_mm']:.1f} mm "
+              "from the true median of the fish high in both images")
     if not args.timings:
         print(timer.report())
     return 0
@@ -505,9 +556,7 @@ _COMMANDS = [_add_demo, _add_lengths, _add_detect, _add_calibrate, _add_synth, _
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="fishnb", description="Measure fish in an aquarium from stereo pairs taken through the glass."
-    )
+    parser = _Parser(prog="fishnb", description="Measure fish in an aquarium from stereo pairs taken through the glass.")
     parser.add_argument("--version", action="version", version=f"fishnb {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     common = _common()
@@ -522,22 +571,44 @@ def _version() -> str:
     return __version__
 
 
+def _terminate(signum, frame):
+    """SIGTERM ends a run as Ctrl-C does: outputs are closed, locks released, finished work kept."""
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """While a command runs (in the main thread, where Python handles signals), SIGTERM acts as Ctrl-C."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv=None) -> int:
     from fishnb import compilation_cache
 
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as stop:  # --help, --version, or an option argparse refused (one line printed)
+        return stop.code if isinstance(stop.code, int) else 0
     compilation_cache.enable()
     timer = StageTimer()
     try:
-        status = args.run(args, timer)
+        with _terminate_as_interrupt(), _claim(args, args.timings_json) if args.timings_json else contextlib.nullcontext():
+            status = args.run(args, timer)
+            if args.timings:
+                print(timer.report())
+            if args.timings_json:
+                timer.write_json(args.timings_json)
     except FishnbInputError as err:
         print(f"fishnb {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"fishnb {args.command}: interrupted; results written so far are kept", file=sys.stderr)
         return 130
-    if args.timings:
-        print(timer.report())
-    if args.timings_json:
-        timer.write_json(args.timings_json)
     return status

@@ -14,17 +14,17 @@ from pathlib import Path
 
 import pandas as pd
 
-from fishnb.evaluate import ablate, ablation_text, detect_dataset, scene_confusion, write_ablation
+from fishnb.evaluate import ablate, ablation_text, detect_dataset, read_truth, scene_confusion, true_session_medians, write_ablation
 from fishnb.growth import GrowthOptions, analyse_growth, check_measurements, place_in_time
 from fishnb.growth.report import growth_fit_dict, summary_lines, write_growth_outputs
 from fishnb.lengths import measure_lengths, read_keypoints
-from fishnb.notebook import DATA
+from fishnb.output import write_table
+from fishnb.resources import SAMPLE
 from fishnb.rig import load_rig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.run import OnnxDetector, find_pairs, measure_pairs
 from fishnb.timing import StageTimer
 
-SAMPLE = DATA / "sample"
 SCENES = ("noBG", "wBG")
 
 
@@ -37,7 +37,7 @@ def demo_lengths(out: Path, timer: StageTimer) -> dict:
     with timer.stage("lengths"):
         rig = load_rig(SAMPLE / "rig.json")
         lengths = measure_lengths(rig, read_keypoints(SAMPLE / "keypoints.csv"))
-        lengths.to_csv(out / "lengths.csv", index=False)
+        write_table(lengths, out / "lengths.csv")
         truth = pd.read_csv(SAMPLE / "lengths_true.csv").set_index("fish")["length_mm"]
         error = (lengths.set_index("fish")["length_mm"] - truth).abs()
     print(f"{lengths['length_mm'].notna().sum()} fish from keypoints, largest error against the truth {error.max():.2e} mm -> {out / 'lengths.csv'}")
@@ -63,8 +63,21 @@ def demo_growth(out: Path, detector, options: GrowthOptions, timer: StageTimer):
         table = place_in_time(check_measurements(rows, str(out / "sessions_measurements.csv")))
         analysis = analyse_growth(table, options)
         write_growth_outputs(analysis, out / "growth")
+        check = sessions_against_truth(analysis, read_truth(folder / "truth.csv"))
+        write_table(check, out / "growth" / "sessions_vs_truth.csv")
     print("\n".join(summary_lines(analysis)))
-    return analysis
+    print("session medians against the truth (fish high in both images, truth.csv):")
+    for row in check.itertuples():
+        print(f"  {row.session}: measured {row.median_mm:.1f} mm ({row.n_tracks} tracks), true {row.true_median_mm:.1f} mm ({row.n_fish} fish), "
+              f"off by {row.error_mm:+.1f} mm")
+    return analysis, check
+
+
+def sessions_against_truth(analysis, truth: pd.DataFrame) -> pd.DataFrame:
+    """The analysis' session medians beside :func:`fishnb.evaluate.true_session_medians`, with the difference."""
+    measured = analysis.overall.sessions[["session", "n_tracks", "median_mm", "in_fit"]].astype({"session": str})
+    table = measured.merge(true_session_medians(truth), on="session", how="outer")
+    return table.assign(error_mm=table["median_mm"] - table["true_median_mm"])
 
 
 def run_demo(out: str | Path = "fishnb-demo", model=None, growth_options: GrowthOptions = GrowthOptions(), timer: StageTimer | None = None,
@@ -81,8 +94,10 @@ def run_demo(out: str | Path = "fishnb-demo", model=None, growth_options: Growth
     default = ablation[(ablation.Kp == PipelineConfig.keypoint_stage) & ablation.Qu & ~ablation.Te & ablation.Di].set_index("scene")
     results.update({f"{scene}_{key}": float(default.loc[scene, key]) for scene in default.index for key in ("rmse_mm", "bad_match_pct", "n_measured")})
     _say("3/3 growth over the sample's sessions")
-    analysis = demo_growth(out, detector, growth_options, timer)
+    analysis, check = demo_growth(out, detector, growth_options, timer)
     fit = growth_fit_dict(analysis)
+    results["sessions_fitted"] = int(check["in_fit"].fillna(False).astype(bool).sum())
+    results["session_median_max_error_mm"] = float(check.loc[check["in_fit"].fillna(False).astype(bool), "error_mm"].abs().max()) if results["sessions_fitted"] else None
     results.update({key: fit.get(key) for key in ("model", "n_sessions", "span_days", "L_inf_mm", "L_inf_mm_sd", "k_per_day", "k_per_day_sd",
                                                   "linear_slope_mm_per_day", "linear_slope_mm_per_day_sd")})
     results["growth_warnings"] = fit.get("warnings", [])

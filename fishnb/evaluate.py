@@ -10,7 +10,6 @@
   normalised per predicted class like the paper's Table 1.
 """
 
-import json
 from dataclasses import replace
 from pathlib import Path
 from typing import NamedTuple
@@ -21,12 +20,13 @@ import pandas as pd
 from fishnb.detect.topdown import refine_detections
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import QUALITY_CLASSES
+from fishnb.output import save_figure, write_table
 from fishnb.rig import load_rig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.matching import greedy_assignment
 from fishnb.stereo.pipeline import measure_pair
 from fishnb.stereo.refine import to_gray
-from fishnb.stereo.run import find_pairs, read_pair_images
+from fishnb.stereo.run import find_pairs, read_dataset_meta, read_pair_images
 from fishnb.timing import StageTimer
 
 MAX_CENTRE_PX = 30.0
@@ -167,7 +167,7 @@ def detect_dataset(folder, detector, timer: StageTimer | None = None, progress: 
     rig = load_rig(folder / "rig.json")
     truth = read_truth(folder / "truth.csv")
     meta = folder / "meta.json"
-    scene = json.loads(meta.read_text()).get("scene", folder.name) if meta.is_file() else folder.name
+    scene = read_dataset_meta(meta).get("scene", folder.name)
     pairs = find_pairs(folder)
     if progress:
         from tqdm.auto import tqdm
@@ -224,11 +224,11 @@ def write_ablation(folder: Path, ablation: pd.DataFrame, measurements: pd.DataFr
     from fishnb import plotting
 
     folder.mkdir(parents=True, exist_ok=True)
-    ablation.to_csv(folder / "ablation.csv", index=False, columns=[c for c in ABLATION_COLUMNS if c in ablation])
-    measurements.to_csv(folder / "measurements.csv", index=False)
-    confusion.to_csv(folder / "quality_confusion.csv")
+    write_table(ablation, folder / "ablation.csv", columns=[c for c in ABLATION_COLUMNS if c in ablation])
+    write_table(measurements, folder / "measurements.csv")
+    write_table(confusion, folder / "quality_confusion.csv", index=True)
     for value, name in (("bad_match_pct", "bad_matches"), ("rmse_mm", "rmse")):
-        plotting.ablation_table(ablation, value).savefig(folder / f"ablation_{name}.png", bbox_inches="tight")
+        save_figure(plotting.ablation_table(ablation, value), folder / f"ablation_{name}.png", bbox_inches="tight")
 
 
 def ablation_text(ablation: pd.DataFrame) -> str:
@@ -247,11 +247,29 @@ def read_truth(path) -> pd.DataFrame:
     path = Path(path)
     if not path.is_file():
         raise FishnbInputError(f"{path}: no ground truth (truth.csv); evaluation needs a dataset in the synthetic layout")
-    truth = pd.read_csv(path, keep_default_na=False, na_values={"x": [""], "y": [""], "z": [""]})
+    try:
+        truth = pd.read_csv(path, keep_default_na=False, na_values={"x": [""], "y": [""], "z": [""]})
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, ValueError) as err:
+        raise FishnbInputError(f"{path}: not a readable truth table ({err}); it is written by fishnb synth") from None
     for column in ("quality_left", "quality_right"):
         if column in truth:
             truth[column] = truth[column].astype(str)
+            bad = ~truth[column].isin(("", *QUALITY_CLASSES))
+            for i in np.flatnonzero(bad.to_numpy())[:1]:
+                raise FishnbInputError(f"{path}, line {i + 2}, column {column}: {truth[column].iloc[i]!r} is not one of {', '.join(QUALITY_CLASSES)} or empty")
     return truth
+
+
+def true_session_medians(truth: pd.DataFrame) -> pd.DataFrame:
+    """Per session: the median true length of the fish labelled ``high`` in both images (each fish once, its median over frames).
+
+    What a perfect pipeline with the default filters would report for the
+    session, up to the fish that [Di] drops: ``session, true_median_mm, n_fish``.
+    """
+    both = truth[(truth["keypoint"] == "mouth") & (truth["quality_left"] == "high") & (truth["quality_right"] == "high")]
+    per_fish = both.groupby(["session", "fish"])["length_mm"].median()
+    table = per_fish.groupby("session").agg(true_median_mm="median", n_fish="count").reset_index()
+    return table.astype({"session": str})
 
 
 def keypoint_noise_rmse(rig, truth: pd.DataFrame, noise_px: float, draws: int = 100, seed: int = 0, fish=None) -> float:

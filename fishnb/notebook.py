@@ -11,7 +11,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-DATA = Path(__file__).resolve().parents[1] / "data"
+from fishnb.resources import DATA
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,8 @@ One section per pipeline stage, in data-flow order.
 import matplotlib.pyplot as plt
 import numpy as np
 
+from fishnb.keypoints import KEYPOINTS
+
 QUALITY_COLOURS = {"low": "#d62728", "medium": "#ff7f0e", "high": "#2ca02c"}
 
 # ---------------------------------------------------------------- geometry
@@ -327,6 +329,45 @@ def plot_detections(image, detections, ax=None, title: str | None = None, min_ke
     return fig
 
 
+def plot_keypoints_zoom(image, before, after, truth=None, n: int = 6, columns: int = 3):
+    """Close-ups of ``n`` fish: the detector's keypoints (hollow), the keypoint stage's (filled), the labels (crosses).
+
+    ``before``/``after``: rows of :func:`fishnb.detect.detect` without and with
+    the keypoint stage for the same detections (same order); ``truth``
+    ``(n, 5, 2)`` labelled keypoints or None.  Each panel is the box grown by
+    a quarter.
+    """
+    from fishnb.detect import read_image
+
+    bgr = read_image(image) if not hasattr(image, "shape") else image
+    n = min(n, len(after))
+    rows = -(-n // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.6 * columns, 2.6 * rows), squeeze=False)
+    for k, ax in enumerate(axes.ravel()):
+        ax.set_axis_off()
+        if k >= n:
+            continue
+        box = after.iloc[k][["x1", "y1", "x2", "y2"]].to_numpy(float)
+        grow = 0.25 * (box[2:] - box[:2])
+        low = np.maximum(np.floor(box[:2] - grow), 0).astype(int)
+        high = np.minimum(np.ceil(box[2:] + grow), [bgr.shape[1] - 1, bgr.shape[0] - 1]).astype(int)
+        ax.imshow(bgr[low[1] : high[1] + 1, low[0] : high[0] + 1, ::-1], extent=(low[0] - 0.5, high[0] + 0.5, high[1] + 0.5, low[1] - 0.5))
+        for (name, marker), colour in zip(KEYPOINT_MARKERS.items(), plt.cm.tab10.colors):
+            ax.plot(before.iloc[k][f"{name}_u"], before.iloc[k][f"{name}_v"], marker, ms=6, mec=colour, mfc="none", mew=1.2)
+            ax.plot(after.iloc[k][f"{name}_u"], after.iloc[k][f"{name}_v"], marker, ms=5, mec="k", mfc=colour, mew=0.5)
+            if truth is not None and np.isfinite(truth[k, KEYPOINTS.index(name)]).all():
+                ax.plot(*truth[k, KEYPOINTS.index(name)], "x", ms=6, color=colour, mew=1.2)
+        ax.set_xlim(low[0] - 0.5, high[0] + 0.5)
+        ax.set_ylim(high[1] + 0.5, low[1] - 0.5)
+    handles = [plt.Line2D([], [], ls="", marker=m, mec=c, mfc=c, label=k) for (k, m), c in zip(KEYPOINT_MARKERS.items(), plt.cm.tab10.colors)]
+    handles += [plt.Line2D([], [], ls="", marker="o", mec="k", mfc="none", label="detector"), plt.Line2D([], [], ls="", marker="o", mec="k", mfc="k", label="keypoint stage")]
+    if truth is not None:
+        handles.append(plt.Line2D([], [], ls="", marker="x", color="k", label="label"))
+    fig.legend(handles=handles, fontsize=7, loc="lower center", ncol=len(handles))
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
+
+
 def plot_quality_distribution(detections, by: str = "image", ax=None):
     """Stacked bars: how many detections of each predicted quality, per value of column ``by``."""
     if ax is None:
@@ -490,7 +531,7 @@ def epipolar_over_detections(rig, image_left, image_right, left, right, pick=Non
 
 def matching_costs_figure(costs, matches=None):
     """Heat maps of the three cost terms and their mean; assigned pairs circled."""
-    terms = (("position", "Lp: epipolar distance / 150"), ("size", "Ls: box size"), ("keypoints", "Lk: keypoint pattern"), ("total", "L = (Lp + Ls + Lk) / 3"))
+    terms = (("position", "Lp: epipolar distance / cap"), ("size", "Ls: box size"), ("keypoints", "Lk: keypoint pattern"), ("total", "L = mean(Lp, Ls, Lk)"))
     fig, axes = plt.subplots(1, 4, figsize=(16, 4))
     for ax, (name, title) in zip(axes, terms):
         values = np.asarray(getattr(costs, name), float)
@@ -502,7 +543,7 @@ def matching_costs_figure(costs, matches=None):
         fig.colorbar(image, ax=ax, shrink=0.7)
         if matches is not None:
             ax.scatter(matches.right, matches.left, s=18, facecolors="none", edgecolors="r", lw=0.8)
-    fig.suptitle("Matching costs (white: infinite, beyond the 150 px cap); red circles: greedy assignment")
+    fig.suptitle("Matching costs (white: infinite, beyond the cap); red circles: the assignment")
     fig.tight_layout()
     return fig
 

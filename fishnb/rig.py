@@ -34,6 +34,11 @@ from fishnb.geometry.triangulate import Triangulation, triangulate
 FORMAT_VERSION = 1
 PORT_FIELDS = ("normal", "distance", "thickness", "n_air", "n_glass", "n_water")
 PORT_DEFAULTS = {"n_air": 1.0, "n_glass": 1.5, "n_water": 1.333}
+# Refractive indices a rig can have in visible light, 0-40 C: air; glass, acrylic, polycarbonate or sapphire; fresh to sea water.
+INDEX_RANGES = {"n_air": (1.0, 1.01), "n_glass": (1.3, 2.0), "n_water": (1.3, 1.4)}
+# The left camera's pose: it defines the world frame.  Formats that give no pose for it (OpenCV, MATLAB) take this one.
+WORLD_POSE = {"R": np.eye(3).tolist(), "t": [0.0, 0.0, 0.0]}
+MIN_BASELINE_MM = 1e-3
 
 
 class Extra(Mapping):
@@ -144,15 +149,16 @@ def _epipolar(rig: StereoRig, source, target, uv_px, depth_range_mm, n_samples):
 
 
 def _matrix(value, shape, where: str) -> np.ndarray:
+    """``value`` as finite numbers of ``shape`` (``None``: any nesting, flattened); errors name ``where``."""
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise FishnbInputError(f"{where} must be numbers of shape {shape}, got {value!r}") from None
-    if array.shape != shape:
+        raise FishnbInputError(f"{where} must be numbers{f' of shape {shape}' if shape else ''}, got {value!r:.80}") from None
+    if shape is not None and array.shape != shape:
         raise FishnbInputError(f"{where} must have shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
         raise FishnbInputError(f"{where} contains NaN or infinite values")
-    return array
+    return array if shape is not None else array.ravel()
 
 
 def _rotation(value, where: str) -> np.ndarray:
@@ -168,20 +174,21 @@ def _rotation(value, where: str) -> np.ndarray:
 def _camera(entry, where: str) -> Camera:
     if not isinstance(entry, Mapping):
         raise FishnbInputError(f"{where} must be an object with K, dist, size, R, t")
-    for field in ("K", "dist", "size"):
+    for field in ("K", "dist", "size", "R", "t"):
         if field not in entry:
-            raise FishnbInputError(f"{where} has no {field!r}")
+            hint = " (the left camera defines the world frame: R [[1,0,0],[0,1,0],[0,0,1]], t [0,0,0])" if field in "Rt" else ""
+            raise FishnbInputError(f"{where} has no {field!r}{hint}")
     K = _matrix(entry["K"], (3, 3), f"{where}.K")
     if K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1 or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0:
         raise FishnbInputError(f"{where}.K must be [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0")
-    dist = np.asarray(entry["dist"], dtype=float).ravel()
+    dist = _matrix(entry["dist"], None, f"{where}.dist")
     if dist.size not in camera_model.DIST_LENGTHS:
         raise FishnbInputError(f"{where}.dist has {dist.size} coefficients; OpenCV uses 4, 5, 8, 12 or 14")
     size = _matrix(entry["size"], (2,), f"{where}.size")
     if np.any(size <= 0) or np.any(size != np.round(size)):
         raise FishnbInputError(f"{where}.size must be [width, height] in whole pixels")
-    R = _rotation(entry.get("R", np.eye(3)), f"{where}.R")
-    t = _matrix(entry.get("t", np.zeros(3)), (3,), f"{where}.t")
+    R = _rotation(entry["R"], f"{where}.R")
+    t = _matrix(entry["t"], (3,), f"{where}.t")
     return Camera.create(K, dist, R, t, tuple(int(s) for s in size))
 
 
@@ -209,21 +216,38 @@ def _port(entry, where: str) -> FlatPort:
             raise FishnbInputError(f"{where}.{field} must be finite")
     if scalars["thickness"] < 0:
         raise FishnbInputError(f"{where}.thickness must be >= 0 mm, got {scalars['thickness']}")
-    if not scalars["n_air"] <= min(scalars["n_glass"], scalars["n_water"]):
-        raise FishnbInputError(f"{where}: n_glass and n_water must be at least n_air")
+    for field, (low, high) in INDEX_RANGES.items():
+        if not low <= scalars[field] <= high:
+            raise FishnbInputError(
+                f"{where}.{field} is {scalars[field]:g}; a refractive index of {field[2:]} lies in [{low:g}, {high:g}] "
+                "(air 1.0, glass 1.5, water 1.333: are two of them swapped?)"
+            )
     return FlatPort.create(normal, **scalars)
 
 
-def _check_air_side(rig: StereoRig, where: str) -> None:
+def _check_geometry(rig: StereoRig, where: str) -> None:
+    """The cameras apart, each on the air side of its glass and looking into the water."""
+    if rig.baseline_mm < MIN_BASELINE_MM:
+        raise FishnbInputError(
+            f"{where}: the two cameras sit at the same place (baseline {rig.baseline_mm:.3g} mm); cameras.right.R and t "
+            "are the right camera's pose relative to the left one (OpenCV's R, T)"
+        )
     for side in ("left", "right"):
         camera, port = rig.view(side)
-        if port is not None:
-            gap = float(camera_glass_distance(camera, port))
-            if gap <= 0:
-                raise FishnbInputError(
-                    f"{where}: the {side} camera is {-gap:.3g} mm on the water side of the glass "
-                    "(port.distance must exceed normal . camera centre; the normal points from the cameras into the water)"
-                )
+        if port is None:
+            continue
+        gap = float(camera_glass_distance(camera, port))
+        if gap <= 0:
+            raise FishnbInputError(
+                f"{where}: the {side} camera is {-gap:.3g} mm on the water side of the glass "
+                "(port.distance must exceed normal . camera centre; the normal points from the cameras into the water)"
+            )
+        facing = float(jnp.dot(port.normal, camera.optical_axis_world))
+        if facing <= 0:
+            raise FishnbInputError(
+                f"{where}: the glass normal points back at the {side} camera (normal . viewing direction = {facing:.2f}); "
+                "it must point from the cameras into the water: flip the normal's sign"
+            )
 
 
 def rig_from_dict(data: Mapping, where: str = "rig") -> StereoRig:
@@ -254,7 +278,7 @@ def rig_from_dict(data: Mapping, where: str = "rig") -> StereoRig:
     if any(camera_extra.values()):
         extra["_camera_extra"] = camera_extra
     rig = StereoRig(left, right, ports[0], ports[1], Extra(extra))
-    _check_air_side(rig, where)
+    _check_geometry(rig, where)
     return rig
 
 
@@ -308,8 +332,10 @@ def rig_to_dict(rig: StereoRig) -> dict:
 
 
 def save_rig(rig: StereoRig, path: str | Path) -> None:
-    """Write ``rig.json`` (full float precision, extra keys preserved)."""
-    Path(path).write_text(json.dumps(rig_to_dict(rig), indent=2) + "\n")
+    """Write ``rig.json`` (full float precision, extra keys preserved), atomically."""
+    from fishnb.output import write_json
+
+    write_json(path, rig_to_dict(rig))
 
 
 # ---------------------------------------------------------------- OpenCV

@@ -1,7 +1,6 @@
 """Wall-clock timing of pipeline stages, so every run can say where its time went."""
 
 import contextlib
-import json
 import time
 from pathlib import Path
 
@@ -45,4 +44,7 @@ class StageTimer:
         return "\n".join(f"{name:<{width}}  {s:9.3f} s  ({self.calls[name]} calls)" for name, s in rows)
 
     def write_json(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.as_dict(), indent=2) + "\n")
+        """Write :meth:`as_dict` as JSON (atomically)."""
+        from fishnb.output import write_json
+
+        write_json(path, self.as_dict())

@@ -17,10 +17,13 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     truth = pd.read_csv(Path(__file__).parents[1] / "data" / "sample" / "lengths_true.csv").set_index("fish")["length_mm"]
     assert (lengths.set_index("fish")["length_mm"] - truth).abs().max() < 1e-3
     ablation = pd.read_csv(out / "ablation" / "ablation.csv")
-    assert len(ablation) == 16 and set(ablation["scene"]) == {"noBG", "wBG"}
+    assert len(ablation) == 32 and set(ablation["scene"]) == {"noBG", "wBG"} and set(ablation["Kp"]) == {False, True}
     assert (out / "ablation" / "ablation_rmse.png").is_file()
     sessions = pd.read_csv(out / "sessions_measurements.csv")
     assert sessions["session"].nunique() == 5
     fit = json.loads((out / "growth" / "growth_fit.json").read_text())
     assert {"L_inf_mm", "k_per_day", "t0_day", "L_inf_mm_sd", "k_per_day_sd", "t0_day_sd"} <= set(fit)
-    assert json.loads((out / "timings.json").read_text())["network"]["calls"] == 14
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["network"]["calls"] == 44 and timings["keypoints network"]["calls"] == 44  # 4 scene pairs + 40 session pairs
+    check = pd.read_csv(out / "growth" / "sessions_vs_truth.csv")
+    assert len(check) == 5 and check["true_median_mm"].notna().all()

@@ -212,7 +212,7 @@ def test_cli_writes_the_table(onnx_model, tmp_path, capsys):
     table = pd.read_csv(out)
     assert len(table) == 16 and list(table.columns) == detection_columns(KEYPOINTS)
     assert "16 detections in 2 images" in capsys.readouterr().out
-    assert main(["detect", "--model", str(tmp_path / "none.onnx"), str(images[0]), "--out", str(out)]) == 2
+    assert main(["detect", "--model", str(tmp_path / "none.onnx"), str(images[0]), "--out", str(tmp_path / "other.csv")]) == 2
     assert "no such model" in capsys.readouterr().err
 
 

@@ -72,10 +72,10 @@ def test_landmarks_option(disguised, capsys):
     args = ["lengths", "--rig", str(disguised / "rig_d.dat"), "--keypoints", str(disguised / "points_d"), "--out", str(out)]
     assert main([*args, "--landmarks", "CFP,HT"]) == 0  # head and tail swapped: the same lengths
     np.testing.assert_allclose(pd.read_csv(out)["length_mm"], [100.0, 150.0], atol=1e-9)
-    assert main([*args, "--landmarks", "SN,FK"]) == 2
+    assert main([*args, "--landmarks", "SN,FK", "--overwrite"]) == 2
     assert "no landmark is named SN_n or FK_n" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main([*args, "--landmarks", "HT"])
+    assert main([*args, "--landmarks", "HT"]) == 2  # argparse refuses it: one line, status 2
+    assert "HEAD,TAIL" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -80,3 +80,13 @@ def test_a_minimal_table_of_session_and_length_is_enough(tables, tmp_path):
     assert main(["growth", str(tmp_path / "minimal.csv"), "--out", str(tmp_path / "out"), "--bootstrap", "200"]) == 0
     fit = json.loads((tmp_path / "out" / "growth_fit.json").read_text())
     assert fit["n_tracks"] == len(minimal) and fit["n_sessions"] == 6 and fit["linear_slope_mm_per_day"] > 0
+
+
+def test_absurd_lengths_are_outliers_counted_with_their_reason(tables, tmp_path, capsys):
+    table = pd.read_csv(tables[0])
+    table.loc[table.index[table["status"] == "measured"][:2], "length_mm"] = [1e6, 1e12]
+    table.to_csv(tmp_path / "absurd.csv", index=False)
+    assert main(["growth", str(tmp_path / "absurd.csv"), "--out", str(tmp_path / "out"), "--bootstrap", "100", "--fit-bootstrap", "20"]) == 0
+    reason = "length above 1000 mm (an outlier: wrong units or a wrong match)"
+    assert json.loads((tmp_path / "out" / "growth_fit.json").read_text())["not_measured"][reason] == 2
+    assert f"not measured: {reason}: 2" in capsys.readouterr().out

@@ -88,3 +88,15 @@ def test_filters_drop_what_the_paper_drops_and_count_it(tmp_path):
     assert len(loose) == 5
     with pytest.raises(FishnbInputError, match="minimum quality"):
         apply_filters(table, MeasurementFilters(min_quality="best"))
+
+
+def test_one_instant_written_in_two_time_zones_is_one_session(tmp_path):
+    text = "session,length_mm\n2025-03-03T10:00:00+01:00,40\n2025-03-03T09:00:00Z,41\n2025-03-17T10:00:00+01:00,44\n"
+    table = read_measurements(_write(tmp_path / "tz.csv", text))
+    assert table["session"].nunique() == 2 and list(table["day"]) == [0.0, 0.0, 14.0]
+
+
+def test_a_table_given_twice_is_refused(tmp_path):
+    path = _write(tmp_path / "m.csv", MINIMAL)
+    with pytest.raises(FishnbInputError, match="given twice"):
+        read_measurements([path, _write(tmp_path / "copy.csv", MINIMAL)])

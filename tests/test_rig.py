@@ -50,6 +50,14 @@ def test_per_camera_port_override(tmp_path):
         (lambda d: d["port"].update(n_water="salty"), "port.n_water must be a number"),
         (lambda d: d.pop("fishnb_rig"), "is this a fishnb rig file"),
         (lambda d: d["cameras"].pop("right"), "'cameras' must hold 'left' and 'right'"),
+        (lambda d: d["port"].update(n_water=0.9), "port.n_water is 0.9"),
+        (lambda d: d["port"].update(n_glass=1.333, n_water=1.5), "port.n_water is 1.5"),
+        (lambda d: d["cameras"]["left"].update(dist=[0.1, float("nan"), 0, 0, 0]), "cameras.left.dist contains NaN"),
+        (lambda d: d["cameras"]["right"].update(dist=["a", 0, 0, 0, 0]), "cameras.right.dist must be numbers"),
+        (lambda d: d["cameras"]["right"].pop("R"), "cameras.right has no 'R'"),
+        (lambda d: d["cameras"]["right"].pop("t"), "cameras.right has no 't'"),
+        (lambda d: d["cameras"]["right"].update(R=d["cameras"]["left"]["R"], t=d["cameras"]["left"]["t"]), "sit at the same place"),
+        (lambda d: d["port"].update(normal=[-v for v in d["port"]["normal"]]), "normal points back at the left camera"),
     ],
 )
 def test_bad_rig_files_get_clear_messages(tmp_path, change, message):

@@ -10,10 +10,9 @@ import pandas as pd
 import pytest
 
 from fishnb.detect import SHIPPED_MODEL, detect, load_detector
-from fishnb.detect.compare import head_tail_summary, match_dataset
+from fishnb.detect.compare import HEAD_TAIL_MIN, head_tail_summary, match_dataset
 from fishnb.detect.topdown import SHIPPED_KEYPOINT_MODEL, load_keypoint_model
 from fishnb.synth.dataset import SynthOptions, synthesize
-from fishnb.train.evaluate import HEAD_TAIL_MIN
 
 
 @pytest.fixture(scope="module")

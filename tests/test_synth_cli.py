@@ -6,12 +6,13 @@ import pandas as pd
 import pytest
 
 from fishnb.cli import main
+from fishnb.output import MANIFEST_NAME
 
 
 def test_keypoints_only_feeds_fishnb_lengths_with_known_lengths(tmp_path, capsys):
     out = tmp_path / "kp"
     assert main(["synth", "--out", str(out), "--keypoints-only", "--seed", "3", "--fish", "8,8"]) == 0
-    assert {p.name for p in out.iterdir()} == {"rig.json", "keypoints.csv", "lengths_true.csv"}
+    assert {p.name for p in out.iterdir()} == {"rig.json", "keypoints.csv", "lengths_true.csv", MANIFEST_NAME}
     assert main(["lengths", "--rig", str(out / "rig.json"), "--keypoints", str(out / "keypoints.csv"), "--out", str(tmp_path / "l.csv")]) == 0
     measured = pd.read_csv(tmp_path / "l.csv").set_index("fish")["length_mm"]
     true = pd.read_csv(out / "lengths_true.csv").set_index("fish")["length_mm"]
@@ -28,10 +29,11 @@ def test_a_small_dataset_from_the_command_line(tmp_path, capsys):
     assert "1 pairs" in printed and "labelled fish per image" in printed
     assert (out / "images" / "left" / "s00_c0000_f00.jpg").is_file()
     assert json.loads((out / "meta.json").read_text())["image_format"] == "jpg"
-    # Writing into the same folder again needs --overwrite.
-    assert main(argv) == 2
+    # The same settings make the same dataset again; other settings need --overwrite.
+    assert main(argv) == 0
+    assert main([*argv, "--seed", "9"]) == 2
     assert "--overwrite" in capsys.readouterr().err
-    assert main([*argv, "--overwrite"]) == 0
+    assert main([*argv, "--seed", "9", "--overwrite"]) == 0
 
 
 @pytest.mark.parametrize(
@@ -71,4 +73,4 @@ def test_an_unwritable_output_folder_is_reported(tmp_path, capsys):
     blocker.write_text("not a folder")
     assert main(["synth", "--out", str(blocker / "ds"), "--pairs", "1"]) == 2
     err = capsys.readouterr().err
-    assert "cannot write the dataset there" in err and str(blocker / "ds") in err
+    assert "is a file, not a folder" in err and str(blocker / "ds") in err

@@ -110,3 +110,16 @@ def test_refined_detections_map_the_network_output_back_to_image_pixels():
     np.testing.assert_allclose(refined.quality_prob, [[0.1, 0.1, 0.8]], rtol=1e-6)
     # the crop's left end, along the 30 degree axis, is the lower-left end of the fish
     assert refined.keypoints_px[0, 0, 0] < refined.keypoints_px[0, 4, 0]
+
+
+def test_two_boxes_on_one_fish_keep_the_better_one():
+    from fishnb.detect.topdown import one_per_fish
+
+    fish = _along(30.0)
+    other = _along(-50.0, centre=(520.0, 420.0))  # crosses the first fish, ends elsewhere
+    keypoints = np.stack([fish, fish[::-1] + 3.0, other, fish + [0.0, 60.0]])  # 2nd: the 1st with its ends swapped, 3 px off
+    boxes = np.concatenate([keypoints.min(1) - 5, keypoints.max(1) + 5], axis=1)
+    detections = Detections(boxes, np.array([0.9, 0.8, 0.7, 0.6]), np.zeros(4, int), keypoints, np.ones((4, 5)), np.ones((4, 3)) / 3)
+    kept = one_per_fish(detections)
+    np.testing.assert_array_equal(kept.scores, [0.9, 0.7, 0.6])
+    assert kept.keypoint_sd_px is None and len(one_per_fish(detections.take([1]))) == 1

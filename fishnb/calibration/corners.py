@@ -24,6 +24,7 @@ from tqdm.auto import tqdm
 
 from fishnb.calibration.board import Board
 from fishnb.errors import FishnbInputError
+from fishnb.validate import read_image
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 DETECT_WIDTH_PX = 1000  # width of the copy that findChessboardCornersSB searches
@@ -54,10 +55,8 @@ def list_images(folder: Path) -> list[Path]:
 
 
 def read_grey(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise FishnbInputError(f"{path}: OpenCV cannot read this image")
-    return image
+    """A calibration shot as grey levels, decoded completely (a damaged file is refused)."""
+    return read_image(path, cv2.IMREAD_GRAYSCALE)
 
 
 def _mean_at(image: np.ndarray, uv: np.ndarray, radius: int) -> float:

@@ -86,6 +86,9 @@ def match_labelled(detections: pd.DataFrame, boxes_px: np.ndarray, quality: np.n
     return pd.DataFrame(rows)
 
 
+HEAD_TAIL_MIN = 0.99  # the share of matched high fish with mouth and caudal fin in order that a model must reach
+
+
 def head_tail_summary(matched: pd.DataFrame, quality: str = "high") -> dict:
     """Share of matched ``quality`` fish whose predicted mouth lies nearer the true mouth than the true caudal fin.
 

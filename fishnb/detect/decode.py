@@ -40,6 +40,11 @@ class Detections:
     def __len__(self) -> int:
         return len(self.scores)
 
+    def take(self, index) -> "Detections":
+        """The detections at ``index`` (integer indices or a boolean mask), in that order."""
+        fields = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        return Detections(**{name: value[index] if value is not None else None for name, value in fields.items()})
+
 
 def select_candidates(output: np.ndarray, n_classes: int, conf: float) -> tuple[np.ndarray, np.ndarray]:
     """``(image index, anchor index)`` of every anchor of a ``(B, C, A)`` output whose best class score > ``conf``."""

@@ -9,10 +9,10 @@ keypoint, in original-image pixels (fishnb's centre convention).
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 
+from fishnb import validate
 from fishnb.detect.decode import Detections, decode_batch
 from fishnb.detect.letterbox import fit_batch, to_blob
 from fishnb.detect.model import QUALITY_UNKNOWN, DetectorModel, run_network
@@ -35,10 +35,7 @@ def read_image(path: str | Path) -> np.ndarray:
     """An image file as ``(h, w, 3)`` uint8 BGR (OpenCV order); grey images are expanded to three channels."""
     if not Path(path).is_file():
         raise FishnbInputError(f"{path}: no such image file")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise FishnbInputError(f"{path}: not a readable image (expected PNG, JPEG, TIFF or BMP)")
-    return image
+    return validate.read_image(path)
 
 
 def _as_bgr(image, name: str) -> np.ndarray:

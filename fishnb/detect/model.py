@@ -20,11 +20,12 @@ import onnxruntime as ort
 
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.resources import MODELS
 
 QUALITY_UNKNOWN = "unknown"
 METADATA_KEYPOINTS = "fishnb_keypoints"
 METADATA_QUALITY = "fishnb_quality_classes"
-SHIPPED_MODEL = Path(__file__).resolve().parents[2] / "data" / "models" / "fishnb-yolo11n-pose-quality.onnx"
+SHIPPED_MODEL = MODELS / "fishnb-yolo11n-pose-quality.onnx"
 
 
 @dataclass(frozen=True)
@@ -86,13 +87,7 @@ def load_detector(
     if not path.is_file():
         hint = " (the shipped model is missing: pass --model)" if path == SHIPPED_MODEL else ""
         raise FishnbInputError(f"{path}: no such model file{hint}")
-    options = ort.SessionOptions()
-    if threads:
-        options.intra_op_num_threads = threads
-    try:
-        session = ort.InferenceSession(str(path), options, providers=providers or default_providers())
-    except Exception as err:  # onnxruntime raises its own exception types for unreadable graphs
-        raise FishnbInputError(f"{path}: onnxruntime cannot open this model ({err})") from None
+    session = open_session(path, providers, threads)
     meta = session.get_modelmeta().custom_metadata_map
     inputs, outputs = session.get_inputs(), session.get_outputs()
     if len(inputs) != 1 or len(outputs) != 1 or len(outputs[0].shape) != 3:
@@ -104,7 +99,7 @@ def load_detector(
     keypoints = _keypoint_names(meta, path)
     channels = outputs[0].shape[1]
     plain = 4 + len(class_names) + 3 * len(keypoints)
-    if channels == plain + len(QUALITY_CLASSES) and _quality_classes(meta) == QUALITY_CLASSES:
+    if channels == plain + len(QUALITY_CLASSES) and _quality_classes(meta, path) == QUALITY_CLASSES:
         quality = QUALITY_CLASSES
     elif channels == plain and allow_without_quality:
         quality = ()
@@ -123,34 +118,49 @@ def load_detector(
     dynamic_size = not (isinstance(height, int) and isinstance(width, int))
     return DetectorModel(
         session, path, inputs[0].name, _input_size(meta, inputs[0], path), class_names, keypoints, quality,
-        batch if isinstance(batch, int) else None, int(_literal(meta, "stride") or 32) if dynamic_size else None,
+        batch if isinstance(batch, int) else None, int(_literal(meta, "stride", path) or 32) if dynamic_size else None,
     )
 
 
-def _literal(meta: dict, key: str):
-    """A metadata value: fishnb writes JSON, ultralytics writes Python literals."""
+def open_session(path: Path, providers: list[str] | None = None, threads: int | None = None) -> ort.InferenceSession:
+    """An onnxruntime session of ``path`` (providers default to :func:`default_providers`; ``threads`` caps the CPU threads)."""
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = threads
+    try:
+        return ort.InferenceSession(str(path), options, providers=providers or default_providers())
+    except Exception as err:  # onnxruntime raises its own exception types for unreadable graphs
+        raise FishnbInputError(f"{path}: onnxruntime cannot open this model ({err})") from None
+
+
+def _literal(meta: dict, key: str, path: Path):
+    """A metadata value: fishnb writes JSON, ultralytics writes Python literals; anything else names the file and key."""
     text = meta.get(key)
     if text is None:
         return None
     try:
         return json.loads(text)
     except json.JSONDecodeError:
+        pass
+    try:
         return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        raise FishnbInputError(f"{path}: the model metadata {key!r} is neither JSON nor a Python literal ({text[:60]!r}); export the model again") from None
 
 
 def _class_names(meta: dict, path: Path) -> tuple[str, ...]:
-    names = _literal(meta, "names")
+    names = _literal(meta, "names", path)
     if not names:
         raise FishnbInputError(f"{path}: the model metadata has no class names ('names'); export it with ultralytics")
     return tuple(str(names[k]) for k in sorted(names, key=int)) if isinstance(names, dict) else tuple(map(str, names))
 
 
 def _keypoint_names(meta: dict, path: Path) -> tuple[str, ...]:
-    names = _literal(meta, METADATA_KEYPOINTS)
+    names = _literal(meta, METADATA_KEYPOINTS, path)
     if names is None:
-        per_class = _literal(meta, "kpt_names") or {}
+        per_class = _literal(meta, "kpt_names", path) or {}
         names = next(iter(per_class.values()), None) if isinstance(per_class, dict) else per_class
-    shape = _literal(meta, "kpt_shape")
+    shape = _literal(meta, "kpt_shape", path)
     if names is None:
         raise FishnbInputError(
             f"{path}: the model metadata names no keypoints (kpt_shape {shape}); fishnb needs {', '.join(KEYPOINTS)} "
@@ -165,14 +175,14 @@ def _keypoint_names(meta: dict, path: Path) -> tuple[str, ...]:
     return names
 
 
-def _quality_classes(meta: dict) -> tuple[str, ...] | None:
-    classes = _literal(meta, METADATA_QUALITY)
+def _quality_classes(meta: dict, path: Path) -> tuple[str, ...] | None:
+    classes = _literal(meta, METADATA_QUALITY, path)
     return tuple(classes) if classes is not None else None
 
 
 def _input_size(meta: dict, model_input, path: Path) -> tuple[int, int]:
     """``(width, height)`` from the metadata ``imgsz`` (``[h, w]``), else the static input shape."""
-    imgsz = _literal(meta, "imgsz")
+    imgsz = _literal(meta, "imgsz", path)
     if imgsz is not None:
         h, w = (imgsz, imgsz) if isinstance(imgsz, int) else imgsz
         return int(w), int(h)

@@ -33,14 +33,17 @@ import onnxruntime as ort
 from fishnb.detect.decode import Detections
 from fishnb.detect.letterbox import PAD_VALUE
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
+from fishnb.resources import MODELS
 from fishnb.timing import StageTimer
 
 METADATA_TOPDOWN = "fishnb_topdown"
-SHIPPED_KEYPOINT_MODEL = Path(__file__).resolve().parents[2] / "data" / "models" / "fishnb-keypoints.onnx"
+SHIPPED_KEYPOINT_MODEL = MODELS / "fishnb-keypoints.onnx"
 CROP_SIZE = (192, 80)  # (width, height) of the crop, crop pixels
 MARGIN = 1.25  # the crop's width over the box's extent along the fish axis
 MIN_SPREAD = 0.3  # keypoints spread over less than this share of the box diagonal: use the box's long side
+MAX_END_SHIFT = 0.15  # two detections whose mouth and caudal fin lie this close (share of the length) are one fish
+MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
 
 
 @dataclass(frozen=True)
@@ -56,25 +59,23 @@ class KeypointModel:
 
 def load_keypoint_model(path: str | Path | None = None, providers: list[str] | None = None, threads: int | None = None) -> KeypointModel:
     """Open a keypoint-stage ONNX model (default: the shipped one) and check its metadata."""
-    from fishnb.detect.model import default_providers
+    from fishnb.detect.model import open_session
 
     path = Path(path) if path is not None else SHIPPED_KEYPOINT_MODEL
     if not path.is_file():
-        raise FishnbInputError(f"{path}: no such keypoint model file (train one with `fishnb train`, or pass --keypoint-model none)")
-    options = ort.SessionOptions()
-    if threads:
-        options.intra_op_num_threads = threads
-    try:
-        session = ort.InferenceSession(str(path), options, providers=providers or default_providers())
-    except Exception as err:  # onnxruntime raises its own exception types for unreadable graphs
-        raise FishnbInputError(f"{path}: onnxruntime cannot open this model ({err})") from None
+        raise FishnbInputError(f"{path}: no such keypoint model file (train one with `python -m fishnb.train`, or pass --keypoint-model none)")
+    session = open_session(path, providers, threads)
     meta = session.get_modelmeta().custom_metadata_map
     if METADATA_TOPDOWN not in meta:
         raise FishnbInputError(f"{path}: not a fishnb keypoint-stage model (no '{METADATA_TOPDOWN}' metadata); is it the detector?")
-    settings = json.loads(meta[METADATA_TOPDOWN])
-    if tuple(settings.get("keypoints", ())) != KEYPOINTS:
+    try:
+        settings = json.loads(meta[METADATA_TOPDOWN])
+        keypoints, crop_size, margin = tuple(settings.get("keypoints", ())), tuple(settings["crop_size"]), float(settings["margin"])
+    except (json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as err:
+        raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata cannot be read ({type(err).__name__}: {err}); export the keypoint stage again") from None
+    if keypoints != KEYPOINTS:
         raise FishnbInputError(f"{path}: the model predicts keypoints {settings.get('keypoints')}; fishnb needs {', '.join(KEYPOINTS)}")
-    return KeypointModel(session, path, session.get_inputs()[0].name, tuple(settings["crop_size"]), float(settings["margin"]))
+    return KeypointModel(session, path, session.get_inputs()[0].name, crop_size, margin)
 
 
 def axis_angles(boxes_px: np.ndarray, keypoints_px: np.ndarray, min_spread: float = MIN_SPREAD) -> np.ndarray:
@@ -172,8 +173,9 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
     ``s sqrt(b_x^2 + b_y^2)`` per keypoint (Laplace scales ``b`` in crop
     pixels, ``s`` image pixels per crop pixel: the per-axis standard
     deviation of an isotropic error of the same mean square), and its
-    ``quality_prob`` the network's, judged at full resolution.  Time goes to
-    ``timer``'s stages ``keypoints crop`` and ``keypoints network``.
+    ``quality_prob`` the network's, judged at full resolution; a second box
+    on a fish another box already holds is dropped (:func:`one_per_fish`).
+    Time goes to ``timer``'s stages ``keypoints crop`` and ``keypoints network``.
     """
     timer = timer or StageTimer()
     with timer.stage("keypoints crop"):
@@ -196,4 +198,24 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
             quality_prob=quality / quality.sum(axis=1, keepdims=True),
         ))
         start = part.stop
-    return out
+    return [one_per_fish(d) for d in out]
+
+
+def one_per_fish(detections: Detections, max_share: float = MAX_END_SHIFT) -> Detections:
+    """The detections without those whose two ends (mouth and caudal fin, either way round) lie within
+    ``max_share`` of the fish's length of a higher-scoring detection's: two boxes on one fish.
+
+    The detector's non-maximum suppression keeps two boxes on one fish when
+    they overlap by less than its IoU threshold (common for thin, diagonal
+    fish); the keypoint stage finds the same ends in both, which no two fish
+    share.
+    """
+    ends = detections.keypoints_px[:, [MOUTH, CAUDAL]]
+    if len(ends) < 2:
+        return detections
+    length = np.linalg.norm(ends[:, 0] - ends[:, 1], axis=-1)
+    same = np.linalg.norm(ends[:, None] - ends[None], axis=-1).max(axis=-1)
+    swapped = np.linalg.norm(ends[:, None] - ends[None, :, ::-1], axis=-1).max(axis=-1)
+    close = np.fmin(same, swapped) < max_share * np.minimum(length[:, None], length[None])
+    earlier = np.tril(close, k=-1)  # detections come best first: one is dropped for a better one on its fish
+    return detections.take(~earlier.any(axis=1))

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from fishnb.errors import FishnbInputError
-from fishnb.rig import FORMAT_VERSION, StereoRig, rig_from_dict
+from fishnb.rig import FORMAT_VERSION, WORLD_POSE, StereoRig, rig_from_dict
 
 _UNIT_SCALE = {"mm": 1.0, "millimeters": 1.0, "millimetres": 1.0, "cm": 10.0, "centimeters": 10.0, "m": 1000.0, "meters": 1000.0}
 
@@ -186,4 +186,5 @@ def load_matlab(path: str | Path, port: Mapping | None = None) -> StereoRig:
         raise FishnbInputError(
             f"{where}: no MATLAB stereo fields (CameraParameters1 of a stereoParameters struct, or fc_left of Bouguet's toolbox)"
         )
+    cameras["left"].update(WORLD_POSE)
     return rig_from_dict({"fishnb_rig": FORMAT_VERSION, "units": "mm", "cameras": cameras, "port": port}, where)

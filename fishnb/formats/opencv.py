@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from fishnb.errors import FishnbInputError
-from fishnb.rig import FORMAT_VERSION, PORT_FIELDS, StereoRig, rig_from_dict, rig_to_dict
+from fishnb.output import atomic_path
+from fishnb.rig import FORMAT_VERSION, PORT_FIELDS, WORLD_POSE, StereoRig, rig_from_dict, rig_to_dict
 
 _REQUIRED = ("M1", "D1", "M2", "D2", "R", "T")
 
@@ -42,16 +43,29 @@ def _open(path: Path, write: bool):
     return storage
 
 
+def _node_matrix(node, path: Path, key: str):
+    """A FileStorage node as a matrix (None when it is not one); its data must fill its ``rows`` x ``cols``."""
+    import cv2
+
+    try:
+        return node.mat()
+    except cv2.error:
+        raise FishnbInputError(f"{path}: {key!r} has a data list that does not fill its rows x cols; write rows, cols and data of the same matrix") from None
+
+
 def _scalar(storage, key):
     node = storage.getNode(key)
     return None if node.empty() else node.real()
 
 
-def _port(storage, prefix: str) -> dict | None:
+def _port(storage, prefix: str, path: Path) -> dict | None:
     node = storage.getNode(f"{prefix}normal")
     if node.empty():
         return None
-    port = {"normal": np.asarray(node.mat(), float).ravel().tolist()}
+    normal = _node_matrix(node, path, f"{prefix}normal")
+    if normal is None:
+        raise FishnbInputError(f"{path}: '{prefix}normal' is not a matrix (write it as !!opencv-matrix with rows, cols, dt, data)")
+    port = {"normal": np.asarray(normal, float).ravel().tolist()}
     for field in PORT_FIELDS[1:]:
         value = _scalar(storage, f"{prefix}{field}")
         if value is not None:
@@ -59,7 +73,7 @@ def _port(storage, prefix: str) -> dict | None:
     return port
 
 
-def _size(storage, suffix: str = ""):
+def _size(storage, path: Path, suffix: str = ""):
     for w_key, h_key in ((f"image_width{suffix}", f"image_height{suffix}"), (f"width{suffix}", f"height{suffix}")):
         w, h = _scalar(storage, w_key), _scalar(storage, h_key)
         if w is not None and h is not None:
@@ -67,8 +81,9 @@ def _size(storage, suffix: str = ""):
     node = storage.getNode(f"imageSize{suffix}")
     if node.isSeq() and node.size() >= 2:  # cv::Size is written as the sequence [w, h]
         return [int(node.at(i).real()) for i in range(2)]
-    if node.isMap() and node.mat() is not None:
-        return [int(v) for v in np.asarray(node.mat()).ravel()[:2]]
+    matrix = _node_matrix(node, path, f"imageSize{suffix}") if node.isMap() else None
+    if matrix is not None:
+        return [int(v) for v in np.asarray(matrix).ravel()[:2]]
     return None
 
 
@@ -91,12 +106,12 @@ def load_opencv(path: str | Path, port: Mapping | None = None, image_size=None) 
             node = storage.getNode(key)
             if node.empty():
                 raise FishnbInputError(f"{path}: no {key!r} (an OpenCV stereo calibration has M1, D1, M2, D2, R, T)")
-            values[key] = node.mat()
+            values[key] = _node_matrix(node, path, key)
             if values[key] is None:
                 raise FishnbInputError(f"{path}: {key!r} is not a matrix (write it as !!opencv-matrix with rows, cols, dt, data)")
-        size_left = _size(storage) or (list(image_size) if image_size is not None else None)
-        size_right = _size(storage, "_right") or size_left
-        ports = _port(storage, "port_"), _port(storage, "port_right_")
+        size_left = _size(storage, path) or (list(image_size) if image_size is not None else None)
+        size_right = _size(storage, path, "_right") or size_left
+        ports = _port(storage, "port_", path), _port(storage, "port_right_", path)
         extra_node = storage.getNode("fishnb_extra")
         extra_text = None if extra_node.empty() else extra_node.string()
     finally:
@@ -108,7 +123,7 @@ def load_opencv(path: str | Path, port: Mapping | None = None, image_size=None) 
     except json.JSONDecodeError as err:
         raise FishnbInputError(f"{path}: 'fishnb_extra' is not valid JSON ({err})") from None
     cameras = {
-        "left": {"K": values["M1"], "dist": values["D1"].ravel(), "size": size_left},
+        "left": {"K": values["M1"], "dist": values["D1"].ravel(), "size": size_left, **WORLD_POSE},
         "right": {"K": values["M2"], "dist": values["D2"].ravel(), "size": size_right, "R": values["R"], "t": values["T"].ravel()},
     }
     shared = ports[0] if ports[0] is not None else port
@@ -137,28 +152,29 @@ def save_opencv(rig: StereoRig, path: str | Path) -> None:
     left, right = data["cameras"]["left"], data["cameras"]["right"]
     if np.abs(np.asarray(left["R"]) - np.eye(3)).max() > 1e-12 or np.abs(left["t"]).max() > 1e-12:
         raise FishnbInputError("the rig's left camera is not at the world origin; OpenCV's R, T need world = left camera")
-    storage = _open(path, write=True)
-    try:
-        storage.write("image_width", int(left["size"][0]))
-        storage.write("image_height", int(left["size"][1]))
-        if right["size"] != left["size"]:
-            storage.write("image_width_right", int(right["size"][0]))
-            storage.write("image_height_right", int(right["size"][1]))
-        matrices = {"M1": left["K"], "D1": [left["dist"]], "M2": right["K"], "D2": [right["dist"]], "R": right["R"], "T": np.reshape(right["t"], (3, 1))}
-        for key, value in matrices.items():
-            storage.write(key, np.asarray(value, dtype=np.float64))
-        if right["size"] == left["size"]:
-            for key, value in zip(("R1", "R2", "P1", "P2", "Q"), _rectify(matrices, left["size"])):
-                storage.write(key, value)
-        for prefix, port in (("port_", data.get("port")), ("port_right_", right.get("port"))):
-            if port is not None:
-                storage.write(f"{prefix}normal", np.asarray([port["normal"]], dtype=np.float64))
-                for field in PORT_FIELDS[1:]:
-                    storage.write(f"{prefix}{field}", float(port[field]))
-        if rig.extra:
-            storage.write("fishnb_extra", json.dumps(rig.extra.as_dict()))
-    finally:
-        storage.release()
+    with atomic_path(path) as temp:
+        storage = _open(temp, write=True)
+        try:
+            storage.write("image_width", int(left["size"][0]))
+            storage.write("image_height", int(left["size"][1]))
+            if right["size"] != left["size"]:
+                storage.write("image_width_right", int(right["size"][0]))
+                storage.write("image_height_right", int(right["size"][1]))
+            matrices = {"M1": left["K"], "D1": [left["dist"]], "M2": right["K"], "D2": [right["dist"]], "R": right["R"], "T": np.reshape(right["t"], (3, 1))}
+            for key, value in matrices.items():
+                storage.write(key, np.asarray(value, dtype=np.float64))
+            if right["size"] == left["size"]:
+                for key, value in zip(("R1", "R2", "P1", "P2", "Q"), _rectify(matrices, left["size"])):
+                    storage.write(key, value)
+            for prefix, port in (("port_", data.get("port")), ("port_right_", right.get("port"))):
+                if port is not None:
+                    storage.write(f"{prefix}normal", np.asarray([port["normal"]], dtype=np.float64))
+                    for field in PORT_FIELDS[1:]:
+                        storage.write(f"{prefix}{field}", float(port[field]))
+            if rig.extra:
+                storage.write("fishnb_extra", json.dumps(rig.extra.as_dict()))
+        finally:
+            storage.release()
 
 
 def _rectify(matrices, size):

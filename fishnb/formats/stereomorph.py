@@ -31,6 +31,7 @@ from fishnb.errors import FishnbInputError
 from fishnb.formats.xml4r import RMatrix, RVector, dump_xml4r, parse_xml4r, xml4r_from_json, xml4r_to_json
 from fishnb.geometry.dlt import DLTCamera, DLTRig, fit_dlt_to_view
 from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO
+from fishnb.output import write_text
 from fishnb.rig import Extra, StereoRig
 
 DEFAULT_LANDMARKS = ("HT", "CFP")
@@ -107,7 +108,7 @@ def save_stereomorph_calibration(rig: DLTRig | StereoRig, path: str | Path, orig
     contents["cal.coeff"] = RMatrix(values, None, names)
     if rig.left.size is not None and rig.right.size is not None:
         contents["img.size"] = RMatrix(np.array([rig.left.size, rig.right.size], dtype=float), names, ["w", "h"])
-    Path(path).write_text(dump_xml4r(CALIBRATION_ROOT, contents))
+    write_text(path, dump_xml4r(CALIBRATION_ROOT, contents))
 
 
 # ---------------------------------------------------------------- shapes
@@ -131,7 +132,7 @@ def save_stereomorph_shape(landmarks: dict[str, np.ndarray], path: str | Path) -
     names = list(landmarks)
     values = np.array([landmarks[name] for name in names], dtype=float).reshape(len(names), 2)
     contents = {"scaling": RVector([None], None, False, True), "landmarks.pixel": RMatrix(values, names, None)}
-    Path(path).write_text(dump_xml4r(SHAPES_ROOT, contents))
+    write_text(path, dump_xml4r(SHAPES_ROOT, contents))
 
 
 def _view_folders(directory: Path) -> tuple[Path, Path]:

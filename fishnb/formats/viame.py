@@ -30,6 +30,7 @@ import pandas as pd
 
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import LENGTH_FROM, LENGTH_TO
+from fishnb.output import atomic_path
 
 HEADER = [
     "# 1: Detection or Track-id", "2: Video or Image Identifier", "3: Unique Frame Identifier",
@@ -214,7 +215,7 @@ def write_viame(keypoints: pd.DataFrame, lengths: pd.DataFrame, directory: str |
     directory.mkdir(parents=True, exist_ok=True)
     paths = directory / names[0], directory / names[1]
     for side, path in zip(("left", "right"), paths):
-        with path.open("w", newline="") as handle:
+        with atomic_path(path) as temp, temp.open("w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(HEADER)
             writer.writerows(_viame_rows(keypoints, lengths, side))

@@ -66,6 +66,7 @@ class GrowthAnalysis:
     overall: GroupGrowth
     comparison: pd.DataFrame | None
     first_session: str
+    not_measured: dict = field(default_factory=dict)  # rows that are no measurement, by reason
 
     @property
     def anomalies(self) -> list[Anomaly]:
@@ -124,4 +125,6 @@ def analyse_growth(table: pd.DataFrame, options: GrowthOptions = GrowthOptions()
         pooled = summarise_sessions(tracks.assign(group=POOLED), options.sessions)
         overall, comparison = fit_group(POOLED, pooled, options), compare_groups(groups)
     first = table.loc[table["measured"]].sort_values("session_time")["session"].iloc[0]
-    return GrowthAnalysis(options, len(table), int(table["measured"].sum()), filtered_out, used, tracks, sessions, groups, overall, comparison, first)
+    not_measured = table.loc[~table["measured"], "not_measured"].value_counts().to_dict() if "not_measured" in table else {}
+    return GrowthAnalysis(options, len(table), int(table["measured"].sum()), filtered_out, used, tracks, sessions, groups, overall, comparison, first,
+                          {str(k): int(v) for k, v in not_measured.items()})

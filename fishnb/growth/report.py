@@ -11,7 +11,6 @@ pooled when there are several): ``model`` (the one to believe:
 and the differences under ``comparison``.
 """
 
-import json
 import math
 from pathlib import Path
 
@@ -78,7 +77,7 @@ def growth_fit_dict(analysis) -> dict:
     out = {
         "fishnb_growth": FORMAT_VERSION, "scope": analysis.overall.group, "first_session": analysis.first_session,
         "time": "days since the first session", **group_fields(analysis.overall),
-        "rows": analysis.n_rows, "measured_rows": analysis.n_measured, "filtered_out": analysis.filtered_out,
+        "rows": analysis.n_rows, "measured_rows": analysis.n_measured, "not_measured": analysis.not_measured, "filtered_out": analysis.filtered_out,
         "filters": options.filters.as_dict(), "tracking": options.tracks.as_dict(), "sessions_options": options.sessions.as_dict(),
         "fit_bootstrap": options.fit_bootstrap, "absolute_sigma": options.absolute_sigma,
     }
@@ -130,9 +129,10 @@ def fit_lines(growth, indent: str = "") -> list[str]:
 def summary_lines(analysis) -> list[str]:
     """A readable printed summary of an analysis."""
     removed = ", ".join(f"{k} {v}" for k, v in analysis.filtered_out.items() if v) or "none"
+    skipped = "".join(f"; not measured: {reason}: {n}" for reason, n in analysis.not_measured.items())
     tracks = analysis.tracks
     lines = [
-        f"{analysis.n_rows} rows, {analysis.n_measured} measured; filters removed {removed}; {len(analysis.measurements)} used",
+        f"{analysis.n_rows} rows, {analysis.n_measured} measured{skipped}; filters removed {removed}; {len(analysis.measurements)} used",
         f"tracks: {len(tracks)} ({int((tracks['n_measurements'] > 1).sum())} linked over several frames, "
         f"{int((tracks['n_measurements'] == 1).sum())} single measurements)",
     ]
@@ -182,28 +182,31 @@ def report_markdown(analysis, figures: dict) -> str:
     return "\n".join(parts)
 
 
+OUTPUT_FILES = ("growth_fit.json", "sessions.csv", "tracks.csv", "growth_curve.png", "distributions.png", "parameters.png", "report.md")
+
+
 def write_growth_outputs(analysis, out: str | Path) -> dict:
-    """Write the JSON, CSVs, PNG figures and Markdown report into ``out``; returns ``{name: path}``."""
+    """Write :data:`OUTPUT_FILES` into ``out`` (each atomically; ``parameters.png`` with a bootstrap only); returns ``{name: path}``."""
     import matplotlib.pyplot as plt
 
     from fishnb import plotting
+    from fishnb.output import save_figure, write_json, write_table, write_text
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"growth_fit.json": out / "growth_fit.json", "sessions.csv": out / "sessions.csv", "tracks.csv": out / "tracks.csv"}
-    paths["growth_fit.json"].write_text(json.dumps(growth_fit_dict(analysis), indent=1) + "\n")
-    sessions_table(analysis).to_csv(paths["sessions.csv"], index=False)
-    analysis.tracks.to_csv(paths["tracks.csv"], index=False)
+    fit, sessions, tracks, curve, distributions, parameters, report = OUTPUT_FILES
+    paths = {name: out / name for name in (fit, sessions, tracks)}
+    write_json(paths[fit], growth_fit_dict(analysis), indent=1)
+    write_table(sessions_table(analysis), paths[sessions])
+    write_table(analysis.tracks, paths[tracks])
     figures = {
-        "Growth curve": ("growth_curve.png", plotting.plot_growth(analysis)),
-        "Length distributions per session": ("distributions.png", plotting.plot_session_distributions(analysis)),
+        "Growth curve": (curve, plotting.plot_growth(analysis)),
+        "Length distributions per session": (distributions, plotting.plot_session_distributions(analysis)),
     }
     if analysis.overall.von_bertalanffy is not None and analysis.overall.von_bertalanffy.bootstrap is not None:
-        figures["L_inf and k: how well they are separated"] = ("parameters.png", plotting.plot_growth_parameters(analysis.overall.von_bertalanffy))
+        figures["L_inf and k: how well they are separated"] = (parameters, plotting.plot_growth_parameters(analysis.overall.von_bertalanffy))
     for title, (name, figure) in figures.items():
-        figure.savefig(out / name, dpi=110)
+        paths[name] = save_figure(figure, out / name, dpi=110)
         plt.close(figure)
-        paths[name] = out / name
-    paths["report.md"] = out / "report.md"
-    paths["report.md"].write_text(report_markdown(analysis, {title: name for title, (name, _) in figures.items()}))
+    paths[report] = write_text(out / report, report_markdown(analysis, {title: name for title, (name, _) in figures.items()}))
     return paths

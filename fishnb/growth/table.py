@@ -12,13 +12,15 @@ Reading adds ``source`` (file name), ``line`` (line in that file, header =
 1), ``group``, ``day`` (days since the earliest session of all the tables
 read together), ``clip`` (clips of consecutive frames; derived from
 ``frame`` when absent: a pair whose frame number does not increase starts a
-new clip) and ``measured`` (a positive length, status ``measured`` or no
-status column, and a session date: rows without a session, which
-``fishnb measure`` writes for single pairs, cannot be placed in time).
+new clip), ``measured`` (a positive length up to :data:`MAX_LENGTH_MM`,
+status ``measured`` or no status column, and a session date: rows without
+a session, which ``fishnb measure`` writes for single pairs, cannot be
+placed in time) and ``not_measured``, the reason when a row is not.
+Session dates are read strictly (:func:`fishnb.validate.parse_timestamp`);
+one instant written in two time zones is one session.
 """
 
 from dataclasses import asdict, dataclass
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +28,7 @@ import pandas as pd
 
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.validate import check_distinct, parse_timestamp
 
 REQUIRED_COLUMNS = ("session", "length_mm")
 NUMERIC_COLUMNS = (
@@ -33,6 +36,8 @@ NUMERIC_COLUMNS = (
     "direction_angle_deg", "reprojection_px", *(f"{k}_{axis}" for k in KEYPOINTS for axis in "xyz"),
 )
 FILE_GROUPS = "file"
+# No fish measured in an aquarium is longer: beyond this a length is an error (units, a wrong match), not a fish.
+MAX_LENGTH_MM = 1000.0
 SIDES = ("left", "right")
 
 
@@ -46,6 +51,7 @@ def read_measurements(paths, group: str | None = None) -> pd.DataFrame:
     paths = [Path(p) for p in ([paths] if isinstance(paths, (str, Path)) else paths)]
     if not paths:
         raise FishnbInputError("no measurement table given")
+    check_distinct(paths, "measurement table")
     labels = _file_labels(paths)
     tables = [check_measurements(_read(path), str(path), group, labels[i]) for i, path in enumerate(paths)]
     return place_in_time(pd.concat(tables, ignore_index=True))
@@ -90,9 +96,25 @@ def check_measurements(table: pd.DataFrame, where: str, group: str | None = None
     table.insert(0, "source", Path(where).name)
     table.insert(1, "line", line)
     table["group"] = _groups(table, where, group, file_label, line)
-    status = table["status"].astype(str).str.strip() if "status" in table.columns else pd.Series("measured", index=table.index)
-    table["measured"] = table["length_mm"].notna() & (table["length_mm"] > 0) & status.eq("measured") & table["session"].ne("")
+    table["not_measured"] = _not_measured(table)
+    table["measured"] = table["not_measured"].eq("")
     return table
+
+
+def _not_measured(table: pd.DataFrame) -> pd.Series:
+    """Why each row is not a measurement (the first reason that applies), ``""`` for a measurement."""
+    status = table["status"].astype(str).str.strip() if "status" in table.columns else pd.Series("measured", index=table.index)
+    length = table["length_mm"]
+    reasons = pd.Series("", index=table.index)
+    for reason, applies in (
+        ("status is not 'measured' (dropped by fishnb measure)", status.ne("measured")),
+        ("no length", length.isna()),
+        ("length not positive", length <= 0),
+        (f"length above {MAX_LENGTH_MM:g} mm (an outlier: wrong units or a wrong match)", length > MAX_LENGTH_MM),
+        ("no session date", table["session"].eq("")),
+    ):
+        reasons = reasons.mask(reasons.eq("") & applies, reason)
+    return reasons
 
 
 def _numbers(values: pd.Series, where: str, column: str, line) -> pd.Series:
@@ -107,19 +129,17 @@ def _numbers(values: pd.Series, where: str, column: str, line) -> pd.Series:
 
 
 def _session_times(sessions: pd.Series, where: str, line) -> pd.Series:
-    """``datetime`` of each non-empty session; a non-ISO value is an error naming its first line."""
+    """The time of each non-empty session (UTC where a zone is given); a value that is not ISO is an error naming its first line."""
     parsed = {}
     for value in sessions.unique():
         if value == "":
             continue
         try:
-            parsed[value] = datetime.fromisoformat(value).replace(tzinfo=None)
-        except ValueError:
+            parsed[value] = parse_timestamp(value)
+        except ValueError as err:
             i = int(np.flatnonzero((sessions == value).to_numpy())[0])
-            raise FishnbInputError(
-                f"{where}, line {line[i]}, column session: {value!r} is not an ISO date; write the recording day as YYYY-MM-DD"
-            ) from None
-    return sessions.map(parsed)
+            raise FishnbInputError(f"{where}, line {line[i]}, column session: {err}; write the recording day as YYYY-MM-DD") from None
+    return pd.to_datetime(sessions.map(parsed))
 
 
 def _groups(table: pd.DataFrame, where: str, group: str | None, file_label: str, line) -> pd.Series:
@@ -139,9 +159,11 @@ def place_in_time(table: pd.DataFrame) -> pd.DataFrame:
     """Add ``day`` (days since the earliest session) and ``clip``; refuse a table without a measured row."""
     if not table["measured"].any():
         sources = ", ".join(table["source"].unique())
-        raise FishnbInputError(
-            f"{sources}: no measured rows among {len(table)} (every length_mm is empty, status is not 'measured', or session is empty)"
-        )
+        reasons = "; ".join(f"{reason}: {n}" for reason, n in table["not_measured"].value_counts().items())
+        raise FishnbInputError(f"{sources}: no measured rows among {len(table)} ({reasons})")
+    # One instant is one session however its time zone was written: the first spelling names it.
+    named = table["session_time"].notna()
+    table.loc[named, "session"] = table[named].groupby("session_time")["session"].transform("first")
     first = table.loc[table["measured"], "session_time"].min()
     table["day"] = (table["session_time"] - first).dt.total_seconds() / 86400.0
     if "clip" in table.columns:

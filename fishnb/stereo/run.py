@@ -7,19 +7,21 @@ images paired by file name.
 """
 
 import json
+import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 
+from fishnb import output
 from fishnb.errors import FishnbInputError
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import measure_pair
 from fishnb.stereo.refine import to_gray
 from fishnb.timing import StageTimer
+from fishnb.validate import parse_timestamp, read_image
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
@@ -55,9 +57,7 @@ def find_pairs(folder: str | Path) -> list[StereoPair]:
         raise FishnbInputError(f"{folder}: image(s) without a partner in the other folder: {', '.join(unpaired[:5])}")
     if not left:
         raise FishnbInputError(f"{left_dir}: no images (PNG, JPEG, TIFF or BMP)")
-    meta = {}
-    if (folder / "meta.json").is_file():
-        meta = {p["pair"]: p for p in json.loads((folder / "meta.json").read_text()).get("pairs", [])}
+    meta = read_pair_meta(folder / "meta.json")
     pairs = []
     for name in left:
         info = meta.get(name, {})
@@ -65,13 +65,39 @@ def find_pairs(folder: str | Path) -> list[StereoPair]:
     return pairs
 
 
+def read_dataset_meta(path: Path) -> dict:
+    """A dataset's ``meta.json`` (empty without one), its pairs' session dates and numbers checked; errors name the file."""
+    if not path.is_file():
+        return {}
+    try:
+        meta = json.loads(path.read_text())
+        entries = meta.get("pairs", [])
+        names = [str(entry["pair"]) for entry in entries]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError, TypeError, KeyError) as err:
+        raise FishnbInputError(f"{path}: not a dataset meta.json fishnb can read ({type(err).__name__}: {err}); "
+                               "it needs \"pairs\": [{\"pair\": NAME, \"session\": DATE, ...}] (or remove it)") from None
+    for name, entry in zip(names, entries):
+        try:
+            if entry.get("session"):
+                parse_timestamp(str(entry["session"]))
+            _ = [float(entry.get(key, np.nan)) for key in ("clip", "frame", "time_s")]
+        except (ValueError, TypeError) as err:
+            raise FishnbInputError(f"{path}, pair {name!r}: {err}") from None
+    return meta
+
+
+def read_pair_meta(path: Path) -> dict:
+    """``{pair: {session, clip, frame, time_s}}`` from a dataset's ``meta.json`` (:func:`read_dataset_meta`)."""
+    return {str(entry["pair"]): entry for entry in read_dataset_meta(path).get("pairs", [])}
+
+
 def read_pair_images(pair: StereoPair, rig) -> tuple[np.ndarray, np.ndarray]:
-    """Both images as BGR arrays, checked against the rig's image sizes."""
+    """Both images as BGR arrays, decoded completely, distinct, and of the rig's image sizes."""
+    if pair.left.exists() and pair.right.exists() and os.path.samefile(pair.left, pair.right):
+        raise FishnbInputError(f"{pair.right}: the same file as the left image {pair.left}; give the right camera's image")
     images = []
     for side, path in (("left", pair.left), ("right", pair.right)):
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if image is None:
-            raise FishnbInputError(f"{path}: not a readable image (corrupt or not PNG/JPEG/TIFF/BMP)")
+        image = read_image(path)
         camera = getattr(rig, side)
         if (image.shape[1], image.shape[0]) != tuple(camera.size):
             raise FishnbInputError(
@@ -79,6 +105,8 @@ def read_pair_images(pair: StereoPair, rig) -> tuple[np.ndarray, np.ndarray]:
                 f"{camera.size[0]}x{camera.size[1]}; use the rig calibrated for these images (or the original, unresized images)"
             )
         images.append(image)
+    if np.array_equal(images[0], images[1]):
+        raise FishnbInputError(f"{pair.right}: the same picture as the left image {pair.left}; give the right camera's image")
     return images[0], images[1]
 
 
@@ -106,23 +134,47 @@ class OnnxDetector:
         return left, right
 
 
-def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None = None, config: PipelineConfig = PipelineConfig(), timer: StageTimer | None = None, progress: bool = True, resume: bool = True) -> pd.DataFrame:
-    """Measure every pair; rows are appended to ``out`` (CSV) after each pair, so an interrupted run keeps them.
+def pair_units(pairs: list[StereoPair]) -> dict:
+    """Each pair's identity in a resumable table: its image files (path, size, time) and where it sits in time."""
+    def plain(value):
+        return None if isinstance(value, float) and np.isnan(value) else value
 
-    With ``resume``, pairs already present in ``out`` are skipped.  Returns
-    the rows of all pairs (read back from ``out`` when given).
+    units = {p.name: {"images": output.stat_fingerprint(p.left, p.right), "session": p.session, "clip": plain(p.clip),
+                      "frame": plain(p.frame), "time_s": plain(p.time_s)} for p in pairs}
+    return json.loads(json.dumps(units, default=float))
+
+
+def measure_provenance(config: PipelineConfig, rig) -> output.Provenance:
+    """What makes a measurement table by default: the pipeline's settings and the rig."""
+    from fishnb.rig import rig_to_dict
+
+    return output.Provenance("fishnb.stereo.measure_pairs", {"pipeline": asdict(config), "rig": rig_to_dict(rig)})
+
+
+def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None = None, config: PipelineConfig = PipelineConfig(), timer: StageTimer | None = None,
+                  progress: bool = True, resume: bool = True, provenance: output.Provenance | None = None, overwrite: bool = False) -> pd.DataFrame:
+    """Measure every pair; with ``out`` (CSV, or ``.parquet``) the rows are written pair by pair, so an interrupted run keeps them.
+
+    ``out`` is a :class:`fishnb.output.ResumableTable` claimed with
+    ``provenance`` (default :func:`measure_provenance`): the pairs that an
+    earlier run of the same provenance finished are skipped, a table of
+    other settings or pairs is refused unless ``overwrite``, and
+    ``resume=False`` starts again (both replace only a table that fishnb
+    wrote).  Returns the rows of all pairs.
     """
     timer = timer or StageTimer()
-    out = Path(out) if out is not None else None
-    done = set()
-    if out is not None and out.exists() and resume:
-        try:
-            done = set(pd.read_csv(out, usecols=["pair"], dtype=str)["pair"])
-        except (ValueError, pd.errors.EmptyDataError, pd.errors.ParserError) as err:
-            raise FishnbInputError(f"{out}: cannot resume from it ({err}); delete it or pass --no-resume") from None
-    elif out is not None and out.exists():
-        out.unlink()
-    todo = [p for p in pairs if p.name not in done]
+    if out is None:
+        return _measure_all(rig, pairs, detector, None, config, timer, progress)
+    provenance = provenance or measure_provenance(config, rig)
+    provenance = replace(provenance, reads=(*provenance.reads, *(path for p in pairs for path in (p.left, p.right))))
+    with output.open_table(out, provenance, pair_units(pairs), overwrite=overwrite or not resume, resume=resume) as table:
+        _measure_all(rig, pairs, detector, table, config, timer, progress)
+        return table.finish()
+
+
+def _measure_all(rig, pairs: list[StereoPair], detector, table: output.ResumableTable | None, config: PipelineConfig, timer: StageTimer, progress: bool):
+    """Measure the pairs not yet in ``table`` (appending each as it is done); without a table, return all rows."""
+    todo = [p for p in pairs if table is None or not table.done(p.name)]
     steps = enumerate(todo)
     if progress:
         from tqdm.auto import tqdm
@@ -137,14 +189,19 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
             with timer.stage("read"):
                 image_left, image_right = pending.result()
             pending = reader.submit(read_pair_images, todo[index + 1], rig) if index + 1 < len(todo) else None
-            tables.append(_measure_one(rig, pair, image_left, image_right, detector, out, config, timer))
-    if out is not None:
-        return pd.read_csv(out, keep_default_na=True)
-    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+            rows = _measure_one(rig, pair, image_left, image_right, detector, config, timer)
+            if table is None:
+                tables.append(rows)
+                continue
+            with timer.stage("write"):
+                table.append(pair.name, rows)
+    if table is None:
+        return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+    return None
 
 
-def _measure_one(rig, pair: StereoPair, image_left, image_right, detector, out: Path | None, config: PipelineConfig, timer: StageTimer) -> pd.DataFrame:
-    """Detect, match, refine, filter and triangulate one pair; append its rows to ``out``."""
+def _measure_one(rig, pair: StereoPair, image_left, image_right, detector, config: PipelineConfig, timer: StageTimer) -> pd.DataFrame:
+    """Detect, match, refine, filter and triangulate one pair."""
     with timer.stage("detect"):
         left, right = detector(pair.name, image_left, image_right, timer, keypoints=config.keypoint_stage)
     gray = (None, None)
@@ -154,8 +211,4 @@ def _measure_one(rig, pair: StereoPair, image_left, image_right, detector, out: 
     table = measure_pair(rig, left, right, *gray, config=config, timer=timer, pair=pair.name)
     for position, column in enumerate(("session", "clip", "frame", "time_s"), start=1):
         table.insert(position, column, getattr(pair, column))
-    if out is not None:
-        with timer.stage("write"):
-            out.parent.mkdir(parents=True, exist_ok=True)
-            table.to_csv(out, mode="a", header=not out.exists(), index=False)
     return table

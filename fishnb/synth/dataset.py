@@ -15,7 +15,6 @@ import contextlib
 import json
 import os
 import queue
-import shutil
 import sys
 import threading
 import types
@@ -26,7 +25,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from fishnb import __version__
+from fishnb import __version__, output
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.rig import StereoRig, save_rig
@@ -94,25 +93,49 @@ class SynthOptions:
         return self.population or max(60, int(np.ceil(1.5 * self.fish[1])))
 
 
-def prepare_output(out: Path, overwrite: bool) -> None:
-    """Create the dataset folders; refuse to mix with an existing dataset unless ``overwrite``."""
-    out = Path(out)
-    if (out / "truth.csv").exists() or (out / "images").exists():
-        if not overwrite:
-            raise FishnbInputError(f"{out}: already holds a dataset (truth.csv or images/); pass --overwrite to replace it")
-        for name in ("images", "labels"):
-            shutil.rmtree(out / name, ignore_errors=True)
-        for name in ("truth.csv", "meta.json", "population.csv", "dataset.yaml", "rig.json"):
-            (out / name).unlink(missing_ok=True)
+def dataset_files(options: SynthOptions) -> list[str]:
+    """Every file of a dataset (paths relative to its folder), known before anything is rendered."""
+    names = [pair_name(*pair) for pair in _plan(options)]
+    files = ["rig.json", "dataset.yaml", "population.csv", "truth.csv", "meta.json"]
+    for side in SIDES:
+        files += [f"images/{side}/{name}.{options.image_format}" for name in names]
+        files += [f"labels/{side}/{name}{suffix}" for name in names for suffix in (".txt", ".quality")]
+    return files
+
+
+def synth_provenance(options: SynthOptions, rig: StereoRig | None, size) -> output.Provenance:
+    """What makes a dataset of :func:`synthesize`: its options, the rig (by content) and the image size."""
+    from fishnb.rig import rig_to_dict
+
+    settings = {"options": asdict(options), "rig": rig_to_dict(rig) if rig is not None else None, "size": size}
+    return output.Provenance("fishnb.synth.synthesize", settings)
+
+
+def adopt_legacy_dataset(out: Path) -> None:
+    """Give a dataset written before fishnb recorded its outputs a record of its files, from its ``meta.json``.
+
+    Such a dataset then counts as fishnb's: ``--overwrite`` replaces exactly
+    the files its ``meta.json`` says were written, and nothing else.
+    """
+    meta_path = out / "meta.json"
+    if (out / output.MANIFEST_NAME).exists() or not meta_path.is_file():
+        return
     try:
-        for kind in ("images", "labels"):
-            for side in SIDES:
-                (out / kind / side).mkdir(parents=True, exist_ok=True)
-        probe = out / ".fishnb-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as err:
-        raise FishnbInputError(f"{out}: cannot write the dataset there ({err.strerror or err}); choose another --out") from None
+        meta = json.loads(meta_path.read_text())
+        options = SynthOptions(**{**meta["options"], "fish": tuple(meta["options"]["fish"])})
+    except (OSError, ValueError, TypeError, KeyError):
+        return
+    if meta.get("generator") != "fishnb.synth":
+        return
+    record = {**output.Provenance("fishnb synth (a dataset from before output records)").record(), "complete": True,
+              "files": [name for name in dataset_files(options) if (out / name).is_file()]}
+    output.write_json(out / output.MANIFEST_NAME, record)
+
+
+def _make_folders(out: Path) -> None:
+    for kind in ("images", "labels"):
+        for side in SIDES:
+            (out / kind / side).mkdir(parents=True, exist_ok=True)
 
 
 def _image_params(options: SynthOptions) -> list[int]:
@@ -123,8 +146,9 @@ def _image_params(options: SynthOptions) -> list[int]:
 
 
 def _write_image(path: Path, image: np.ndarray, params: list[int]) -> None:
-    if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params):
-        raise OSError(f"OpenCV could not write {path}")
+    with output.atomic_path(path) as temp:
+        if not cv2.imwrite(str(temp), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params):
+            raise OSError(f"OpenCV could not write {path}")
 
 
 class _Writer:
@@ -357,6 +381,7 @@ def synthesize(
     progress: bool = True,
     timer: StageTimer | None = None,
     workers: int | None = None,
+    provenance: output.Provenance | None = None,
 ) -> dict:
     """Render a dataset into ``out``; returns its statistics (also written to ``meta.json``).
 
@@ -365,64 +390,73 @@ def synthesize(
     view).  ``workers`` processes render clips in parallel (default
     :func:`default_workers`); the dataset does not depend on it.  ``timer``
     collects the time of each stage (``synth/scene``, ``synth/render``,
-    ``synth/tables``, ``synth/write``; summed over workers).
+    ``synth/tables``, ``synth/write``; summed over workers).  ``out`` is
+    claimed by :func:`fishnb.output.claim` with ``provenance`` (default
+    :func:`synth_provenance`): a dataset of other settings there is
+    replaced only with ``overwrite``, and then only its own files.
     """
+    options = options.check()
+    if rig is not None and (rig.port_left is None or rig.port_right is None):
+        raise FishnbInputError("the rig has no glass port: the synthetic aquarium renders through the tank's glass")
+    adopt_legacy_dataset(Path(out))
+    with output.claim(out, provenance or synth_provenance(options, rig, size), folder=True, overwrite=overwrite) as target:
+        target.plan(dataset_files(options))
+        _make_folders(target.path)
+        return _render_dataset(target.path, options, rig, size, progress, timer or StageTimer(), workers)
+
+
+def _render_dataset(out: Path, options: SynthOptions, rig: StereoRig | None, size, progress: bool, timer: StageTimer, workers: int | None) -> dict:
     from tqdm.auto import tqdm
 
     from fishnb.rig import rig_to_dict
 
-    timer = timer or StageTimer()
-    options = options.check()
-    out = Path(out)
-    prepare_output(out, overwrite)
     if rig is None:
         rig = random_rig(np.random.default_rng([options.seed, 0]))
-    if rig.port_left is None or rig.port_right is None:
-        raise FishnbInputError("the rig has no glass port: the synthetic aquarium renders through the tank's glass")
     if size is not None:
         rig = scaled_rig(rig, size)
     rig = rig.with_extra(synthetic={"scene": options.scene, "seed": options.seed})
     save_rig(rig, out / "rig.json")
-    (out / "dataset.yaml").write_text(labels.dataset_yaml(options.scene, options.seed))
+    output.write_text(out / "dataset.yaml", labels.dataset_yaml(options.scene, options.seed))
     population = _Population(np.random.default_rng([options.seed, 1]), options)
-    population_table(population.table, population.days, population.dates).round(9).to_csv(out / "population.csv", index=False)
+    output.write_table(population_table(population.table, population.days, population.dates).round(9), out / "population.csv")
     workers = workers or default_workers(options)
     setup = (out, options, rig_to_dict(rig), population)
-    pairs_meta, truth_path, first = [], out / "truth.csv", True
+    pairs_meta, first = [], True
     bar = tqdm(total=options.pairs, desc=f"synth {options.scene}", unit="pair", disable=not progress)
     pool = writer = None
-    try:
-        if workers > 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
+    # truth.csv grows in a temporary file and appears, complete, at the end.
+    with output.atomic_path(out / "truth.csv") as truth_path:
+        try:
+            if workers > 1:
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor
 
-            # Textures are made once here and handed to every worker.
-            textures = texture_bank(options.seed, rig.left.size[0]).fill(SCENES[options.scene].textures).textures()
-            with _worker_start():
-                pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(*setup, textures))
-                results = pool.map(_work, _clips(options))
-        else:
-            writer = _Writer(_image_params(options))
-            results = map(_ClipRenderer(*setup, writer=writer), _clips(options))
-        for done, seconds in results:
-            for name, (value, calls) in seconds.items():
-                timer.add(name, value, calls)
-            for _, rows, meta in done:
-                rows.to_csv(truth_path, mode="w" if first else "a", header=first, index=False)
-                first = False
-                pairs_meta.append(meta)
-            bar.update(len(done))
-    finally:
-        bar.close()
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
-        if writer is not None:
-            with timer.stage("synth/write"):
-                writer.close()
-    truth = pd.read_csv(truth_path, keep_default_na=False, na_values=[""])
+                # Textures are made once here and handed to every worker.
+                textures = texture_bank(options.seed, rig.left.size[0]).fill(SCENES[options.scene].textures).textures()
+                with _worker_start():
+                    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(*setup, textures))
+                    results = pool.map(_work, _clips(options))
+            else:
+                writer = _Writer(_image_params(options))
+                results = map(_ClipRenderer(*setup, writer=writer), _clips(options))
+            for done, seconds in results:
+                for name, (value, calls) in seconds.items():
+                    timer.add(name, value, calls)
+                for _, rows, meta in done:
+                    rows.to_csv(truth_path, mode="w" if first else "a", header=first, index=False)
+                    first = False
+                    pairs_meta.append(meta)
+                bar.update(len(done))
+        finally:
+            bar.close()
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+            if writer is not None:
+                with timer.stage("synth/write"):
+                    writer.close()
+    truth = pd.read_csv(out / "truth.csv", keep_default_na=False, na_values=[""])
     stats = statistics(truth)
-    meta = _meta(options, rig, population, pairs_meta, stats)
-    (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    output.write_json(out / "meta.json", _meta(options, rig, population, pairs_meta, stats), indent=1)
     return stats
 
 

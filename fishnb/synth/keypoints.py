@@ -88,6 +88,9 @@ def keypoint_table(rig, points: np.ndarray, fish_ids=None) -> pd.DataFrame:
     )
 
 
+KEYPOINT_SAMPLE_FILES = ("rig.json", "keypoints.csv", "lengths_true.csv")
+
+
 def write_keypoint_sample(out, rig, n_fish: int = 12, seed: int = 0, noise_px: float = 0.0) -> pd.DataFrame:
     """The ``fishnb lengths`` demo: ``out/rig.json``, ``out/keypoints.csv`` and ``out/lengths_true.csv``.
 
@@ -97,6 +100,7 @@ def write_keypoint_sample(out, rig, n_fish: int = 12, seed: int = 0, noise_px: f
     """
     from pathlib import Path
 
+    from fishnb.output import write_table
     from fishnb.rig import save_rig
 
     out = Path(out)
@@ -107,7 +111,8 @@ def write_keypoint_sample(out, rig, n_fish: int = 12, seed: int = 0, noise_px: f
     pixels = ["u_left", "v_left", "u_right", "v_right"]
     table[pixels] = (table[pixels] + rng.normal(0.0, noise_px, (len(table), 4))).round(4)
     truth = pd.DataFrame({"fish": table["fish"].unique(), "length_mm": np.round(lengths, 4)})
-    save_rig(rig, out / "rig.json")
-    table.to_csv(out / "keypoints.csv", index=False)
-    truth.to_csv(out / "lengths_true.csv", index=False)
+    rig_name, keypoints_name, truth_name = KEYPOINT_SAMPLE_FILES
+    save_rig(rig, out / rig_name)
+    write_table(table, out / keypoints_name)
+    write_table(truth, out / truth_name)
     return truth

@@ -21,6 +21,7 @@ import numpy as np
 
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import FLIP_IDX, KEYPOINT_OKS_SIGMAS, KEYPOINTS, QUALITY_CLASSES
+from fishnb.output import write_text
 
 N_COLUMNS = 5 + 3 * len(KEYPOINTS)
 
@@ -39,8 +40,8 @@ def label_line(box_px, uv_px, state, size) -> str:
 
 def write_labels(path: Path, lines: list[str], qualities: list[tuple[int, str]]) -> None:
     """Write ``<pair>.txt`` and its ``<pair>.quality`` sidecar."""
-    path.write_text("".join(line + "\n" for line in lines))
-    path.with_suffix(".quality").write_text("".join(f"{q} {fish}\n" for q, fish in qualities))
+    write_text(path, "".join(line + "\n" for line in lines))
+    write_text(path.with_suffix(".quality"), "".join(f"{q} {fish}\n" for q, fish in qualities))
 
 
 def read_labels(path: str | Path, size) -> dict:

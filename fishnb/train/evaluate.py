@@ -22,7 +22,7 @@ import pandas as pd
 from ultralytics.utils.metrics import ap_per_class
 
 from fishnb.detect import detect
-from fishnb.detect.compare import box_iou, head_tail_summary, keypoint_array, match_labelled, quality_confusion
+from fishnb.detect.compare import HEAD_TAIL_MIN, box_iou, head_tail_summary, keypoint_array, match_labelled, quality_confusion
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.train.dataset import LabelledImage
 
@@ -111,9 +111,6 @@ def _duplicates(kept: pd.DataFrame, truth: LabelledImage, matched: pd.DataFrame)
     unmatched = ~kept["detection"].isin(taken).to_numpy()
     claimed = matched["matched"].to_numpy()
     return int(np.sum(unmatched & (np.where(claimed[:, None], iou, 0.0) >= 0.5).any(axis=0)))
-
-
-HEAD_TAIL_MIN = 0.99
 
 
 def head_tail_failures(evaluation: dict, minimum: float = HEAD_TAIL_MIN) -> list[str]:

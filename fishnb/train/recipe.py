@@ -298,7 +298,8 @@ def _save(summary: dict, run: Path) -> None:
 
 
 def _publish(run: Path, model_out: Path, keypoint_path: Path) -> None:
-    """Copy the models and the summary to ``model_out`` (``NAME.onnx``, ``NAME.json``, ``NAME.md``) and the keypoint stage beside it.
+    """Copy the models and the summary to ``model_out`` (``NAME.onnx``, ``NAME.json``, ``NAME.md``,
+    ``NAME-learning-curves.png``) and the keypoint stage beside it.
 
     The keypoint stage goes to ``fishnb-keypoints.onnx`` in the same folder
     (the name :mod:`fishnb.detect.topdown` looks for).
@@ -311,3 +312,5 @@ def _publish(run: Path, model_out: Path, keypoint_path: Path) -> None:
         shutil.copyfile(keypoint_path, model_out.parent / SHIPPED_KEYPOINT_MODEL.name)
     shutil.copyfile(run / "summary.json", model_out.with_suffix(".json"))
     shutil.copyfile(run / "summary.md", model_out.with_suffix(".md"))
+    if (run / "learning_curves.png").is_file():
+        shutil.copyfile(run / "learning_curves.png", model_out.with_name(f"{model_out.stem}-learning-curves.png"))

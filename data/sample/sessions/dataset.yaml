@@ -5,6 +5,8 @@ train: [images/left, images/right]
 val: [images/left, images/right]
 kpt_shape: [5, 3]
 flip_idx: [0, 1, 2, 3, 4]
+# the loss's OKS sigmas (ultralytics' default 1/5 cannot pull a keypoint from the wrong end of a fish)
+kpt_oks_sigmas: [0.5, 0.5, 0.5, 0.5, 0.5]
 names:
   0: fish
 kpt_names:
