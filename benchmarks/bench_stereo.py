@@ -1,4 +1,5 @@
-"""Stereo pipeline speed on the embedded sample: refinement vs its naive reference, pairs per second end to end."""
+"""Stereo pipeline speed on the embedded sample: refinement vs its naive reference, pairs per second end to end,
+and the share of the time that the standard errors of the lengths take."""
 
 import time
 from dataclasses import replace
@@ -8,6 +9,7 @@ import numpy as np
 
 import fishnb  # noqa: F401  (float64)
 from fishnb.detect.oracle import OracleDetector
+from fishnb.calibration.covariance import PARAMETER_NAMES
 from fishnb.evaluate import read_truth
 from fishnb.rig import load_rig
 from fishnb.stereo.config import PipelineConfig
@@ -52,19 +54,29 @@ def refinement_speedup(folder: Path, n_fish: int) -> dict:
 
 
 NETWORK_STAGES = ("network", "keypoints network")
+# Standard deviations of a 30-pair calibration's parameters (normal, distance, stereo pose, intrinsics of both cameras),
+# so that the sample's exact rig gets the whole 27-parameter propagation that a calibrated rig costs.
+CALIBRATION_SD = np.array([np.radians(0.05)] * 2 + [0.1] + [np.radians(0.02)] * 3 + [0.1] * 3 + [1.0, 1.0, 1.0, 1.0, 2e-3, 2e-3, 2e-4, 2e-4, 2e-3] * 2)
+
+
+def calibrated(rig):
+    """The rig with a calibration report whose covariance is ``diag(CALIBRATION_SD²)``."""
+    return rig.with_extra(calibration={"uncertainty": {"names": list(PARAMETER_NAMES), "covariance": np.diag(CALIBRATION_SD**2).tolist()}})
 
 
 def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = True) -> dict:
-    """Pairs per second with the shipped models, after one warm-up pair (compilation excluded).
+    """Pairs per second with the shipped models, after one warm-up pair (compilation excluded), with a calibrated rig.
 
     The non-network share counts everything but the two networks' onnxruntime calls
-    (the detector's and, with [Kp], the keypoint stage's).
+    (the detector's and, with [Kp], the keypoint stage's); the uncertainty share
+    is the ``uncertainty`` stage (standard errors of every length and 3D keypoint)
+    over the whole time.
     """
     detector = OnnxDetector(keypoint_model=None if keypoint_stage else False)
     config = replace(PipelineConfig().with_components(components), keypoint_stage=keypoint_stage)
     timer, n_pairs, wall = StageTimer(), 0, 0.0
     for folder in folders:
-        rig = load_rig(folder / "rig.json")
+        rig = calibrated(load_rig(folder / "rig.json"))
         pairs = find_pairs(folder)
         measure_pairs(rig, pairs[:1], detector, config=config, progress=False)
         start = time.perf_counter()
@@ -73,7 +85,8 @@ def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = 
         n_pairs += len(pairs)
     network = sum(timer.seconds.get(stage, 0.0) for stage in NETWORK_STAGES)
     key = config.components.replace(",", "_")
-    results = {f"pipeline_{key}_pairs_per_s": n_pairs / wall, f"pipeline_{key}_non_network_share": 1.0 - network / wall}
+    results = {f"pipeline_{key}_pairs_per_s": n_pairs / wall, f"pipeline_{key}_non_network_share": 1.0 - network / wall,
+               f"pipeline_{key}_uncertainty_share": timer.seconds.get("uncertainty", 0.0) / wall}
     results.update({f"pipeline_{key}_{name.replace(' ', '_')}_s_per_pair": s / n_pairs for name, s in timer.seconds.items()})
     if keypoint_stage and timer.calls.get("keypoints network"):
         fish = timer.calls.get("keypoints fish", 0)
@@ -91,6 +104,7 @@ def run(quick: bool = False) -> dict:
     results.update(without)
     results["pipeline_pairs_per_s"] = default["pipeline_Kp_Qu_Di_pairs_per_s"]
     results["pipeline_non_network_share"] = default["pipeline_Kp_Qu_Di_non_network_share"]
+    results["uncertainty_share_of_measure"] = default["pipeline_Kp_Qu_Di_uncertainty_share"]
     results["pipeline_pairs_per_s_without_kp"] = without["pipeline_Qu_Di_pairs_per_s"]
     if not quick:
         results.update(pipeline_speed(folders, "Qu,Te,Di"))

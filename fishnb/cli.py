@@ -93,6 +93,8 @@ def _add_lengths(sub, common):
     )
     p.add_argument("--out", required=True, type=Path, help="output CSV, one row per fish")
     p.add_argument("--refine", action="store_true", help="refine each 3D point on its reprojection error")
+    p.add_argument("--keypoint-sd-px", type=PIXELS, default=None, metavar="SIGMA",
+                   help="per-axis pixel standard deviation of keypoints without an sd_px cell, for length_sd_mm (default 1 px)")
     p.add_argument(
         "--landmarks", type=_landmark_prefixes, default=("HT", "CFP"), metavar="HEAD,TAIL",
         help="StereoMorph landmark prefixes of the head and tail points: fish n is HEAD_n, TAIL_n (default HT,CFP)",
@@ -112,7 +114,7 @@ def _run_lengths(args, timer: StageTimer) -> int:
     from fishnb.formats.detect import CALIBRATION_KINDS, KEYPOINT_KINDS, calibration_kind, keypoints_kind
     from fishnb.formats.detect import load_calibration, read_stereo_keypoints
     from fishnb.formats.viame import write_viame
-    from fishnb.lengths import measure_lengths
+    from fishnb.lengths import DEFAULT_KEYPOINT_SD_PX, SD_COLUMN, measure_lengths
     from fishnb.output import write_table
 
     with _claim(args, args.out), _claim(args, args.viame, folder=True) if args.viame else contextlib.nullcontext():
@@ -121,7 +123,7 @@ def _run_lengths(args, timer: StageTimer) -> int:
             keypoints = read_stereo_keypoints(args.keypoints, args.landmarks)
         print(f"rig: {CALIBRATION_KINDS[calibration_kind(args.rig)]}; keypoints: {KEYPOINT_KINDS[keypoints_kind(args.keypoints)]}")
         with timer.stage("triangulate"):
-            lengths = measure_lengths(rig, keypoints, refine=args.refine)
+            lengths = measure_lengths(rig, keypoints, refine=args.refine, keypoint_sd_px=args.keypoint_sd_px)
         with timer.stage("write"):
             write_table(lengths, args.out)
             if args.viame is not None:
@@ -132,6 +134,9 @@ def _run_lengths(args, timer: StageTimer) -> int:
     if measured.any():
         values = lengths.loc[measured, "length_mm"]
         print(f"length: median {values.median():.2f} mm, range {values.min():.2f}-{values.max():.2f} mm")
+        sd = args.keypoint_sd_px if args.keypoint_sd_px is not None else DEFAULT_KEYPOINT_SD_PX
+        source = f"{SD_COLUMN} column where given, else {sd:g} px" if SD_COLUMN in keypoints.columns else f"{sd:g} px per keypoint"
+        print(f"standard error (keypoints: {source}): median {lengths.loc[measured, 'length_sd_mm'].median():.2f} mm")
     for _, row in lengths[~measured].iterrows():
         print(f"  {row['fish']}: {row['reason']}")
     return 0

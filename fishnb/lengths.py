@@ -2,9 +2,12 @@
 
 Input: one row per fish and keypoint, ``fish,keypoint,u_left,v_left,u_right,v_right``
 (pixels; rows for some keypoints may be missing, empty cells mean "not
-seen").  Output: one row per fish with ``length_mm`` (mouth -> caudal fin),
-the 3D point of every keypoint seen, the reprojection error and, for fish
-that cannot be measured, the reason.
+seen"), optionally ``sd_px``: the keypoint's per-axis pixel standard
+deviation in both images.  Output: one row per fish with ``length_mm``
+(mouth -> caudal fin) and its standard error ``length_sd_mm`` (keypoint
+noise and the rig's calibration covariance, :mod:`fishnb.stereo.uncertainty`),
+the 3D point of every keypoint seen with its standard deviations, the
+reprojection error and, for fish that cannot be measured, the reason.
 """
 
 from pathlib import Path
@@ -14,9 +17,15 @@ import pandas as pd
 
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO
+from fishnb.stereo.uncertainty import fish_uncertainty, uncertainty_columns
 
 PIXEL_COLUMNS = ("u_left", "v_left", "u_right", "v_right")
 REQUIRED_COLUMNS = ("fish", "keypoint", *PIXEL_COLUMNS)
+SD_COLUMN = "sd_px"  # optional
+MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
+# Hand-digitised or tool-made keypoints without a stated uncertainty: about a
+# pixel, the usual precision of a careful click on a sharp landmark.
+DEFAULT_KEYPOINT_SD_PX = 1.0
 
 
 def read_keypoints(path: str | Path, keypoint_names=KEYPOINTS) -> pd.DataFrame:
@@ -55,7 +64,7 @@ def check_keypoints(table: pd.DataFrame, where: str, keypoint_names=KEYPOINTS) -
         raise FishnbInputError(
             f"{where}, line {line[i]}, column keypoint: {table['keypoint'][i]!r} is not one of {', '.join(keypoint_names)}"
         )
-    for column in PIXEL_COLUMNS:
+    for column in [c for c in (*PIXEL_COLUMNS, SD_COLUMN) if c in table.columns]:
         if pd.api.types.is_numeric_dtype(table[column]):  # tables built in memory (format readers) carry NaN as missing
             table[column] = table[column].astype(float)
             continue
@@ -65,6 +74,9 @@ def check_keypoints(table: pd.DataFrame, where: str, keypoint_names=KEYPOINTS) -
         for i in np.flatnonzero(bad.to_numpy())[:1]:
             raise FishnbInputError(f"{where}, line {line[i]}, column {column}: {text[i]!r} is not a number")
         table[column] = values.astype(float)
+    if SD_COLUMN in table.columns:
+        for i in np.flatnonzero((table[SD_COLUMN] < 0).to_numpy())[:1]:
+            raise FishnbInputError(f"{where}, line {line[i]}, column {SD_COLUMN}: {table[SD_COLUMN][i]:g} is negative; a standard deviation is >= 0 px")
     duplicated = table.duplicated(["fish", "keypoint"])
     for i in np.flatnonzero(duplicated.to_numpy())[:1]:
         raise FishnbInputError(
@@ -73,51 +85,65 @@ def check_keypoints(table: pd.DataFrame, where: str, keypoint_names=KEYPOINTS) -
     return table
 
 
-def measure_lengths(rig, keypoints: pd.DataFrame, refine: bool = False, keypoint_names=KEYPOINTS) -> pd.DataFrame:
-    """One row per fish: ``length_mm``, 3D keypoints, reprojection error, and ``reason`` when unmeasured.
+def keypoint_grid(table: pd.DataFrame, keypoint_sd_px: float | None = None):
+    """The fish of a keypoint table (first-seen order) and their ``(m, k)`` grids: pixels ``(m, k, 4)`` (NaN where missing) and per-axis sds.
+
+    The sd of a keypoint is its ``sd_px`` cell where given, else
+    ``keypoint_sd_px``, else :data:`DEFAULT_KEYPOINT_SD_PX`.
+    """
+    fish = list(dict.fromkeys(table["fish"]))
+    index = pd.MultiIndex.from_product([fish, KEYPOINTS])
+    grid = table.set_index(["fish", "keypoint"]).reindex(index)
+    pixels = grid[list(PIXEL_COLUMNS)].to_numpy(float).reshape(len(fish), len(KEYPOINTS), 4)
+    fallback = DEFAULT_KEYPOINT_SD_PX if keypoint_sd_px is None else float(keypoint_sd_px)
+    given = grid[SD_COLUMN].to_numpy(float) if SD_COLUMN in grid else np.full(len(grid), np.nan)
+    return fish, pixels, np.where(np.isfinite(given), given, fallback).reshape(len(fish), len(KEYPOINTS))
+
+
+def measure_lengths(rig, keypoints: pd.DataFrame, refine: bool = False, keypoint_sd_px: float | None = None) -> pd.DataFrame:
+    """One row per fish: ``length_mm`` and ``length_sd_mm``, 3D keypoints, reprojection error, and ``reason`` when unmeasured.
 
     ``rig`` is anything with ``triangulate(uv_left, uv_right, refine)`` that
     returns a :class:`fishnb.geometry.Triangulation` (a :class:`fishnb.rig.StereoRig`
     or a DLT rig).  All keypoints of all fish are triangulated in one batch.
+    ``keypoint_sd_px``: see :func:`keypoint_grid`.  With ``refine`` the
+    standard errors are still those of the plain triangulation (first order).
     """
-    table = keypoints.reset_index(drop=True)
-    pixels = table[list(PIXEL_COLUMNS)].to_numpy(float)
-    seen = np.isfinite(pixels).all(axis=1)
-    result = rig.triangulate(
-        np.where(seen[:, None], pixels[:, :2], 0.0), np.where(seen[:, None], pixels[:, 2:], 0.0), refine
-    )
-    points = np.asarray(result.p_world)
-    errors = np.asarray(result.reprojection_px)
-    valid = np.asarray(result.valid) & seen
-    rows = []
-    for fish, index in table.groupby("fish", sort=False).indices.items():
-        rows.append(_fish_row(fish, table["keypoint"].to_numpy()[index], points[index], errors[index], valid[index], seen[index], keypoint_names))
-    columns = ["fish", "length_mm", "reprojection_px", "n_keypoints", "reason"]
-    columns += [f"{name}_{axis}" for name in keypoint_names for axis in "xyz"]
-    return pd.DataFrame(rows, columns=columns)
+    fish, pixels, sd = keypoint_grid(keypoints.reset_index(drop=True), keypoint_sd_px)
+    flat = pixels.reshape(-1, 4)
+    seen = np.isfinite(flat).all(axis=1)
+    result = rig.triangulate(np.where(seen[:, None], flat[:, :2], 0.0), np.where(seen[:, None], flat[:, 2:], 0.0), refine)
+    shape = (len(fish), len(KEYPOINTS))
+    points = np.asarray(result.p_world).reshape(*shape, 3)
+    errors = np.asarray(result.reprojection_px).reshape(*shape, 2)
+    seen = seen.reshape(shape)
+    valid = np.asarray(result.valid).reshape(shape) & seen
+    spread = uncertainty_columns(fish_uncertainty(rig, pixels[..., :2], pixels[..., 2:], sd, sd), sd, sd)
+    rows = [_fish_row(name, points[f], errors[f], valid[f], seen[f]) for f, name in enumerate(fish)]
+    table = pd.DataFrame(rows, columns=["fish", "length_mm", "reprojection_px", "n_keypoints", "reason", *(f"{k}_{a}" for k in KEYPOINTS for a in "xyz")])
+    table.insert(2, "length_sd_mm", np.where(table["length_mm"].notna(), spread.pop("length_sd_mm"), np.nan))
+    return pd.concat([table, pd.DataFrame(spread)], axis=1)
 
 
-def _fish_row(fish, names, points, errors, valid, seen, keypoint_names) -> dict:
+def _fish_row(fish, points, errors, valid, seen) -> dict:
+    """One fish's output row from its ``(k, ...)`` keypoint grid (in :data:`KEYPOINTS` order)."""
     row = {"fish": fish}
-    for name, point, ok in zip(names, points, valid):
+    for name, point, ok in zip(KEYPOINTS, points, valid):
         if ok:
             row.update({f"{name}_{axis}": value for axis, value in zip("xyz", point)})
     ok_errors = errors[valid]
     row["reprojection_px"] = float(np.sqrt(np.mean(ok_errors**2))) if ok_errors.size else np.nan
     row["n_keypoints"] = int(valid.sum())
     reasons = []
-    for end in (LENGTH_FROM, LENGTH_TO):
-        where = np.flatnonzero(names == end)
-        if where.size == 0 or not seen[where[0]]:
-            reasons.append(f"no {end} keypoint")
-        elif not valid[where[0]]:
-            reasons.append(f"{end}: the two rays do not meet in front of both cameras (in the water; check the left/right pixels and the rig)")
+    for end in (MOUTH, CAUDAL):
+        if not seen[end]:
+            reasons.append(f"no {KEYPOINTS[end]} keypoint")
+        elif not valid[end]:
+            reasons.append(f"{KEYPOINTS[end]}: the two rays do not meet in front of both cameras (in the water; check the left/right pixels and the rig)")
     if reasons:
         row.update(length_mm=np.nan, reason="; ".join(reasons))
     else:
-        a = points[np.flatnonzero(names == LENGTH_FROM)[0]]
-        b = points[np.flatnonzero(names == LENGTH_TO)[0]]
-        row.update(length_mm=float(np.linalg.norm(a - b)), reason="")
+        row.update(length_mm=float(np.linalg.norm(points[MOUTH] - points[CAUDAL])), reason="")
     return row
 
 

@@ -281,6 +281,37 @@ def length_map(result: dict, key: str = "bias_pct", title: str = "", limit: floa
     return fig
 
 
+ERROR_SOURCE_STYLES = {
+    "total": dict(color="k", lw=2.2),
+    "keypoints": dict(color="tab:blue", lw=1.8),
+    "calibration": dict(color="tab:orange", lw=1.8),
+    "glass (normal, distance)": dict(color="tab:orange", lw=1.0, ls="--"),
+    "stereo pose": dict(color="tab:orange", lw=1.0, ls=":"),
+    "intrinsics": dict(color="tab:orange", lw=1.0, ls="-."),
+}
+
+
+def length_error_budget(budget: dict, ax=None):
+    """Where a length's error comes from (:func:`fishnb.calibration.sensitivity.error_budget`): standard error against depth.
+
+    Keypoints and calibration add in quadrature to the total; the thin
+    orange lines are each calibration parameter group alone (they add up to
+    the calibration line only where the groups are uncorrelated).
+    """
+    fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(7.5, 4.2))
+    depth = budget["depth_mm"]
+    for name, style in ERROR_SOURCE_STYLES.items():
+        label = {"keypoints": f"keypoints ({budget['keypoint_sd_px']:g} px)", "calibration": "calibration (all parameters)"}.get(name, name)
+        ax.plot(depth, budget["std_mm"][name], label=label if name in ("total", "keypoints", "calibration") else f"  calibration: {name} alone", **style)
+    ax.set_xlabel("depth behind the glass (mm)")
+    ax.set_ylabel(f"standard error of a {budget['fish_length_mm']:.0f} mm length (mm)")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
+    ax.set_title("where a length's error comes from")
+    fig.tight_layout()
+    return fig
+
+
 def bias_vs_depth(curves: dict, depths_mm):
     """Length bias (%) against depth, one line per named error (centre of the field of view)."""
     fig, ax = plt.subplots(figsize=(7, 4))

@@ -101,6 +101,31 @@ def length_bias_explorer(rig, depths_mm=None, lateral=None, fish_length_mm: floa
 
     return interactive_figure(draw, controls)
 
+def error_budget_explorer(rig, covariance, depths_mm=None, n_shots: int = 15, fish_length_mm: float = 60.0) -> widgets.VBox:
+    """Sliders for the keypoint noise (px), the number of calibration shots and the fish length; the error budget
+    of :func:`fishnb.calibration.sensitivity.error_budget` over depth is redrawn.
+
+    ``covariance`` is the calibration's, from ``n_shots`` shots per problem;
+    other numbers of shots scale it by ``n_shots / n`` (information adds up shot by shot).
+    """
+    import numpy as np
+
+    from fishnb import plotting
+    from fishnb.calibration import sensitivity
+
+    depths_mm = np.linspace(20.0, 500.0, 25) if depths_mm is None else depths_mm
+    controls = {
+        "keypoint_sd_px": widgets.FloatSlider(value=1.0, min=0.0, max=6.0, step=0.25, description="keypoints px"),
+        "shots": widgets.IntSlider(value=n_shots, min=4, max=60, step=1, description="calib. shots"),
+        "length_mm": widgets.FloatSlider(value=fish_length_mm, min=15.0, max=80.0, step=5.0, description="fish mm"),
+    }
+
+    def draw(keypoint_sd_px, shots, length_mm):
+        budget = sensitivity.error_budget(rig, covariance, depths_mm, keypoint_sd_px, length_mm, calibration_scale=n_shots / shots)
+        return plotting.length_error_budget(budget)
+
+    return interactive_figure(draw, controls)
+
 # ---------------------------------------------------------------- stereo
 
 def ablation_explorer(caches) -> widgets.VBox:

@@ -8,6 +8,7 @@ pads to the same 8 views, so the solver compiles once.
 
 import json
 import shutil
+from pathlib import Path
 
 import cv2
 import jax
@@ -15,10 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fishnb.calibration import refractive
+from fishnb.calibration import covariance, refractive
 from fishnb.calibration.board import Board
-from fishnb.calibration.corners import canonical_order, detect_corners
-from fishnb.calibration.session import calibrate_folder, calibrate_water
+from fishnb.calibration.corners import Detection, canonical_order, detect_corners
+from fishnb.calibration.pinhole import calibrate_in_air
+from fishnb.calibration.session import calibrate_folder, calibrate_water, summary
 from fishnb.cli import main
 from fishnb.errors import FishnbInputError
 from fishnb.geometry.port import project
@@ -192,6 +194,51 @@ def test_covariance_predicts_the_scatter(small_rig, exact_problem):
     assert 0.45 < ratio < 2.0, ratio
 
 
+def in_air_detections(rig, poses, noise_px, rng):
+    """Noisy projected in-air corners of both cameras as the corner detector would return them."""
+    uv, seen = exact_corners(rig.in_air(), BOARD, poses, noise_px, rng)
+    return [[Detection(Path(f"air/{side}/{i:02d}.png"), rig.left.size, uv[i, c] if seen[i, c] else None) for i in range(len(uv))]
+            for c, side in enumerate(("left", "right"))]
+
+
+def test_in_air_covariance_is_opencvs(small_rig):
+    """The JAX Gauss-Newton covariance of the in-air problem gives OpenCV's own intrinsics standard deviations."""
+    rng = np.random.default_rng(16)
+    poses = random_board_poses(small_rig, BOARD, rng, 2 * N_VIEWS, False, (350.0, 800.0), max_tilt_deg=40.0)
+    air = calibrate_in_air(*in_air_detections(small_rig, poses, 0.1, rng), BOARD)
+    joint, sigma_px = covariance.intrinsics_covariance(air, BOARD.object_points())
+    for c, side in enumerate(("left", "right")):
+        opencv = [air.intrinsics_std[side][name] for name in refractive.INTRINSIC_NAMES]
+        np.testing.assert_allclose(np.sqrt(np.diag(joint))[9 * c : 9 * c + 9], opencv, rtol=1e-3)
+        assert 0.07 < sigma_px[side] < 0.13
+    assert np.all(joint[:9, 9:] == 0)  # the cameras are calibrated apart
+
+
+def test_joint_covariance_counts_the_in_air_intrinsics(small_rig, exact_problem):
+    """Refits over independent in-air and water noise scatter as the stacked covariance says; corner noise
+    under water alone predicts several times too little."""
+    water_poses, _ = exact_problem
+    rng = np.random.default_rng(17)
+    air_poses = random_board_poses(small_rig, BOARD, rng, 2 * N_VIEWS, False, (350.0, 800.0), max_tilt_deg=40.0)
+    true_distance = float(small_rig.port.distance)
+    errors, predicted, water_only = [], [], []
+    for _ in range(8):
+        air = calibrate_in_air(*in_air_detections(small_rig, air_poses, 0.15, rng), BOARD)
+        intrinsics, _ = covariance.intrinsics_covariance(air, BOARD.object_points())
+        uv, seen = exact_corners(small_rig, BOARD, water_poses, 0.15, rng)
+        fit = calibrate_water(air.rig, BOARD, uv, seen, float(small_rig.port.thickness), distance_guess_mm=true_distance, intrinsics_covariance=intrinsics)
+        u = fit.report["uncertainty"]
+        errors.append(float(fit.rig.port.distance) - true_distance)
+        predicted.append(u["distance_std_mm"])
+        water_only.append(u["sources"]["water_corners"]["distance_std_mm"])
+        assert u["intrinsics_counted"] and fit.covariance.shape == (27, 27)
+        assert u["distance_std_mm"] ** 2 == pytest.approx(water_only[-1] ** 2 + u["sources"]["in_air_intrinsics"]["distance_std_mm"] ** 2, rel=1e-9)
+    rms = lambda values: float(np.sqrt(np.mean(np.square(values))))
+    # 8 draws: the RMS is within a factor 2 of the truth with > 99 % probability.
+    assert 0.5 < rms(errors) / rms(predicted) < 2.0, (errors, predicted)
+    assert rms(errors) / rms(water_only) > 2.5
+
+
 def test_robust_loss_ignores_stray_corners(small_rig, exact_problem):
     poses, _ = exact_problem
     uv, seen = exact_corners(small_rig, BOARD, poses, 0.1, np.random.default_rng(12))
@@ -219,6 +266,7 @@ def test_free_intrinsics_fit_converges(small_rig, exact_problem):
     fx = float(fit.rig.left.K[0, 0])
     assert abs(fx - float(small_rig.left.K[0, 0])) < abs(K[0, 0] - float(small_rig.left.K[0, 0]))
     assert fit.report["rms_px"]["left"] < 0.15
+    assert "intrinsics re-fitted under water" in summary(fit.report)
 
 
 def test_single_depth_is_flagged(small_rig):
@@ -239,6 +287,10 @@ def test_folder_calibration_recovers_rendered_truth(session, calibrated):
     assert report["status"] == "converged"
     assert abs(float(rig.port.distance - truth.port.distance)) < 1.5
     assert angle_deg(rig.port.normal, truth.port.normal) < 0.3
+    # The reported uncertainty (in-air intrinsics counted) covers the actual errors.
+    u = report["uncertainty"]
+    assert abs(float(rig.port.distance - truth.port.distance)) < 3 * u["distance_std_mm"]
+    assert angle_deg(rig.port.normal, truth.port.normal) < 3 * u["normal_std_deg"]
     assert report["rms_px"]["left"] < 0.1 and report["rms_px"]["right"] < 0.1
     assert report["air"]["rms_px"]["stereo"] < 0.1
     # Fish measured with the calibrated rig: lengths within 1 % of the truth at this small image size.

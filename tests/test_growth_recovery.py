@@ -61,7 +61,13 @@ def test_mixed_age_tank_over_a_short_span_falls_back_to_the_line_honestly():
     days = session_days(6, 14.0)
     population = draw_population(np.random.default_rng(0), 50_000, model, days)
     median = np.median(von_bertalanffy(days[None], *(population[c].to_numpy()[:, None] for c in ("L_inf_mm", "k_per_day", "t0_day"))), axis=0)
-    assert abs(growth.linear.slope_mm_per_day - np.polyfit(days, median, 1)[0]) < 2.5 * growth.linear.slope_sd
+    true_slope = np.polyfit(days, median, 1)[0]
+    # Four tanks: each slope within 3 of its standard errors, and all together within 2 (RMS).
+    z = [(growth.linear.slope_mm_per_day - true_slope) / growth.linear.slope_sd]
+    for seed in (2, 3, 4):
+        line = analyse_growth(_analyse(model, sessions=6, seed=seed)[0], QUICK).overall.linear
+        z.append((line.slope_mm_per_day - true_slope) / line.slope_sd)
+    assert np.all(np.abs(z) < 3) and np.sqrt(np.mean(np.square(z))) < 2, z
 
 
 def test_mixed_age_tank_with_many_fish_matches_the_median_fish_curve():

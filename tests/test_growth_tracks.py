@@ -74,7 +74,8 @@ def test_track_length_is_the_median_and_shrugs_off_an_outlier():
     one = measured[measured["true_fish"] == long["true_fish"].iloc[0]].copy()
     one = one[one["session"] == long["session"].iloc[0]]
     one.loc[one.index[0], "length_mm"] *= 1.4
-    assert track_lengths(link_tracks(one))["length_mm"].iloc[0] == pytest.approx(np.median(one["length_mm"]))
+    plain = one.drop(columns="length_sd_mm")  # without measurement errors: the plain median
+    assert track_lengths(link_tracks(plain))["length_mm"].iloc[0] == pytest.approx(np.median(one["length_mm"]))
 
 
 def test_given_track_column_and_fish_ids_are_respected():
@@ -122,3 +123,33 @@ def test_tables_of_several_files_never_share_a_track():
     assert len(tracks) == 2 * len(single)
     unlinked = track_lengths(link_tracks(place_in_time(both)[lambda t: t["measured"]], TrackOptions(link=False)))
     assert unlinked["n_measurements"].max() == 1
+
+
+def test_weighted_median_reduces_to_the_median_and_follows_the_weights():
+    from fishnb.growth.tracks import weighted_median
+
+    for values in ([40.0, 41.0], [50.0, 52.0, 51.0], [1.0, 5.0, 2.0, 9.0]):
+        assert weighted_median(np.array(values), np.ones(len(values))) == pytest.approx(np.median(values))
+    assert weighted_median(np.array([40.0, 50.0, 60.0]), np.array([1.0, 1.0, 10.0])) == 60.0
+
+
+def test_track_error_is_the_precision_weighted_median_error():
+    table = pd.DataFrame({"session": ["2025-01-01"] * 4, "length_mm": [50.0, 51.0, 52.0, 60.0], "length_sd_mm": [1.0, 1.0, 2.0, 2.0],
+                          "fish": ["a", "a", "a", "b"]})
+    tracks = track_lengths(link_tracks(place_in_time(check_measurements(table, "t.csv")))).set_index("track")
+    assert tracks.loc["fish-b", "length_sd_mm"] == 2.0  # one measurement: its own error
+    assert tracks.loc["fish-a", "length_sd_mm"] == pytest.approx(np.sqrt(np.pi / 2 / (1 + 1 + 0.25)))
+    assert tracks.loc["fish-a", "length_mm"] == 51.0
+
+
+def test_session_spread_splits_into_measurement_error_and_fish():
+    """Simulated sessions with known errors: the real size variation between fish is recovered."""
+    table, population = _sim(outlier_rate=0.0, length_sd_mm=3.0)
+    tracks = track_lengths(link_tracks(table[table["measured"]], TrackOptions(link=False)))
+    sessions = summarise_sessions(tracks, SessionOptions(n_boot=50)).table
+    for row in sessions.itertuples():
+        seen = tracks[tracks["session"] == row.session]
+        true_sd = seen["true_fish"].map(population[population["session"] == row.session].set_index("fish")["length_mm"]).std()
+        assert row.between_fish_sd_mm == pytest.approx(true_sd, rel=0.15)
+        assert 0.05 < row.measurement_share < 0.6
+        assert abs(row.weighted_mean_mm - row.mean_mm) < 3 * row.weighted_mean_se_mm

@@ -20,6 +20,9 @@ def test_measure_a_folder_with_the_oracle(datasets, tmp_path, capsys):
     assert (rows["status"] == "measured").sum() > 0
     dropped = rows[rows["status"] == "dropped"]
     assert dropped["reason"].str.startswith("Di:").all() and dropped["length_mm"].isna().all()
+    # Every length has its standard error (the oracle's 1 px; the dataset's true rig counts as exact).
+    measured = rows[rows["status"] == "measured"]
+    assert (measured["length_sd_mm"] > 0).all() and (rows["length_sd_rig_mm"].dropna() == 0).all()
 
 
 def test_the_oracle_needs_a_dataset_folder(datasets, tmp_path):
@@ -54,3 +57,6 @@ def test_ablate_writes_the_eight_combinations_per_scene(datasets, tmp_path):
         assert (part["n_measured"] <= none).all()
     for name in ("ablation_bad_matches.png", "ablation_rmse.png", "timings.json", "measurements.csv", "quality_confusion.csv"):
         assert (out / name).is_file()
+    rows = pd.read_csv(out / "measurements.csv")
+    assert {"length_sd_mm", "true_length_mm", "good_match"} <= set(rows.columns)
+    assert (rows.loc[rows["status"] == "measured", "length_sd_mm"] > 0).all()

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from fishnb.detect.decode import Detections
-from fishnb.detect.topdown import CROP_SIZE, KeypointModel, axis_angles, crop_transforms, cut_crops, pyramid_level, refine_detections, to_image_px
+from fishnb.detect.topdown import (CROP_SIZE, KeypointModel, axis_angles, crop_transforms, cut_crops, fit_box_margins, keypoint_boxes, pyramid_level,
+                                   refine_detections, to_image_px)
 from fishnb.keypoints import KEYPOINTS
 
 
@@ -110,6 +111,24 @@ def test_refined_detections_map_the_network_output_back_to_image_pixels():
     np.testing.assert_allclose(refined.quality_prob, [[0.1, 0.1, 0.8]], rtol=1e-6)
     # the crop's left end, along the 30 degree axis, is the lower-left end of the fish
     assert refined.keypoints_px[0, 0, 0] < refined.keypoints_px[0, 4, 0]
+    np.testing.assert_array_equal(refined.boxes_px, boxes)  # a model without box margins keeps the detector's box
+    margins = {"x1": [0.0, 0.0, 7.0], "y1": [0.0, 0.0, 3.0], "x2": [0.0, 0.0, 5.0], "y2": [0.0, 0.0, 2000.0]}
+    drawn, = refine_detections(KeypointModel(_Session(points), None, "crops", CROP_SIZE, 1.25, margins), [image], [detections])
+    low, high = drawn.keypoints_px[0].min(0), drawn.keypoints_px[0].max(0)
+    np.testing.assert_allclose(drawn.boxes_px[0], [low[0] - 7.0, low[1] - 3.0, high[0] + 5.0, 800.0])  # clipped to the image
+
+
+def test_box_margins_fitted_to_fish_draw_their_boxes_again():
+    rng = np.random.default_rng(3)
+    keypoints = np.stack([_along(rng.uniform(-90, 90), rng.uniform(80, 900), rng.uniform(200, 1800, 2)) for _ in range(60)])
+    keypoints += rng.normal(0, 4, keypoints.shape)  # dorsal and ventral fins off the axis
+    true = {"x1": [0.01, 0.03, 0.7], "y1": [0.08, 0.04, 1.6], "x2": [0.0, 0.03, 1.1], "y2": [0.02, 0.05, 4.4]}
+    boxes = keypoint_boxes(keypoints, true)
+    fitted = fit_box_margins(keypoints, boxes)
+    np.testing.assert_allclose(keypoint_boxes(keypoints, fitted), boxes, atol=0.05)
+    # a fish along x reaches past its ends by a L + c (x1, x2) and past its sides by b L + c (y1, y2)
+    flat = keypoint_boxes(_along(0.0)[None], true)[0]
+    np.testing.assert_allclose(flat - [400.0, 400.0, 600.0, 400.0], [-(0.01 * 200 + 0.7), -(0.04 * 200 + 1.6), 1.1, 0.05 * 200 + 4.4])
 
 
 def test_two_boxes_on_one_fish_keep_the_better_one():
@@ -123,3 +142,15 @@ def test_two_boxes_on_one_fish_keep_the_better_one():
     kept = one_per_fish(detections)
     np.testing.assert_array_equal(kept.scores, [0.9, 0.7, 0.6])
     assert kept.keypoint_sd_px is None and len(one_per_fish(detections.take([1]))) == 1
+
+
+def test_a_box_cut_short_gives_way_to_the_whole_fish_whatever_its_score():
+    from fishnb.detect.topdown import one_per_fish
+
+    fish = _along(30.0)
+    part = _along(30.0, length=110.0, centre=fish[1] + [2.0, -3.0])  # the front half, as a short box makes the keypoint stage see it
+    neighbour = _along(30.0, centre=(560.0, 330.0))  # parallel, 91 px across the axis: another fish
+    keypoints = np.stack([part, fish, neighbour])
+    boxes = np.concatenate([keypoints.min(1) - 5, keypoints.max(1) + 5], axis=1)
+    detections = Detections(boxes, np.array([0.9, 0.8, 0.7]), np.zeros(3, int), keypoints, np.ones((3, 5)), np.ones((3, 3)) / 3)
+    np.testing.assert_array_equal(one_per_fish(detections).scores, [0.8, 0.7])

@@ -156,9 +156,12 @@ def test_smoke_run_keypoint_stage_runs_in_fishnb_detect(smoke_run):
 
     run, train, _ = smoke_run
     keypoints = load_keypoint_model(run / "keypoints.onnx")
+    assert keypoints.box_margins == json.loads((run / "summary.json").read_text())["keypoints"]["box_margins"]  # fitted, or None for too few fish
     table = detect(load_detector(run / "model.onnx"), sorted((train / "images" / "left").glob("*.png"))[:2], conf=0.0001, max_det=5,
                    keypoint_model=keypoints)
-    assert len(table) == 10 and np.isfinite(table[[f"{k}_sd_px" for k in KEYPOINTS]].to_numpy()).all()
+    # the toy detector's boxes pile up on the same fish, so Kp's one-fish-one-row rule keeps 1 to 5 of each image's 5 boxes
+    assert table["image"].nunique() == 2 and table.groupby("image").size().between(1, 5).all()
+    assert np.isfinite(table[[f"{k}_sd_px" for k in KEYPOINTS]].to_numpy()).all()
     assert (table[[f"{k}_sd_px" for k in KEYPOINTS]].to_numpy() > 0).all()
 
 
@@ -242,3 +245,26 @@ def test_stage1_can_start_from_an_earlier_checkpoint(smoke_run, tmp_path):
     assert best.is_file() and seconds > 0
     # One tiny epoch moves the first convolution a little: it starts from the checkpoint, not from a new init.
     assert torch.corrcoef(torch.stack([before, after]))[0, 1] > 0.95
+
+
+def test_summary_names_the_exported_detector_a_run_continued():
+    from fishnb.train.summary import summary_markdown
+
+    made = {"model": "shipped.onnx", "command": "python -m fishnb.train --epochs 6", "epochs": 6, "seconds": 9.0, "earlier_epochs": 8}
+    stage1 = {"model": "m.pt", "epochs": 2, "imgsz": 640, "batch": 8, "seconds": 60, "init_run": made}
+    assert ("continued from the exported detector `shipped.onnx`, made by 6 epochs, after 8 epochs of an earlier run: "
+            "`python -m fishnb.train --epochs 6`") in summary_markdown({"stage1": stage1})
+    stage1["init_run"] = {"model": "theirs.onnx", "command": None}  # a detector without a training record
+    assert "continued from the exported detector `theirs.onnx`\n" in summary_markdown({"stage1": stage1}) + "\n"
+
+
+def test_a_keypoint_stage_for_an_exported_detector_is_evaluated_with_it(smoke_run, tmp_path):
+    from fishnb.train.__main__ import main
+
+    run, train, _ = smoke_run
+    argv = ["--data", str(train), "--eval", str(train.parent / "held_out"), "--out", str(tmp_path / "kp"), "--init", str(run / "model.onnx"),
+            "--stages", "keypoints", "evaluate", "--kp-epochs", "1", "--kp-batch", "8"]
+    assert main(argv) == 3  # one epoch: the head-tail check fails, as in the smoke run
+    summary = json.loads((tmp_path / "kp" / "summary.json").read_text())
+    assert not (tmp_path / "kp" / "model.onnx").exists() and (tmp_path / "kp" / "keypoints.onnx").is_file()
+    assert all(metrics["keypoint_stage"] for metrics in summary["evaluation"].values())

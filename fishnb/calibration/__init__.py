@@ -2,9 +2,10 @@
 
 ``board`` (the checkerboard), ``corners`` (OpenCV detection), ``pinhole``
 (in-air calibration, OpenCV), ``initial`` (a start without a guess),
-``refractive`` (the joint Levenberg-Marquardt fit), ``report`` (covariance
-and warnings), ``session`` (a whole folder), ``sensitivity`` (what
-calibration errors do to fish lengths).
+``refractive`` (the joint Levenberg-Marquardt fit), ``covariance`` (of
+everything estimated, in air and through the glass), ``report`` (its
+summaries and warnings), ``session`` (a whole folder), ``sensitivity``
+(what calibration errors do to fish lengths).
 """
 
 from fishnb.calibration.board import Board

@@ -36,10 +36,19 @@ class InAirCalibration:
     rms_px: dict  # "left", "right": per-camera calibration RMS; "stereo": stereo RMS
     views: list = field(default_factory=list)  # one dict per pair: files, rms_left, rms_right (None if not found)
     warnings: list = field(default_factory=list)
-    intrinsics_std: dict = field(default_factory=dict)  # per camera: fx, fy, cx, cy, k1, k2, p1, p2, k3
+    intrinsics_std: dict = field(default_factory=dict)  # per camera: fx, fy, cx, cy, k1, k2, p1, p2, k3 (OpenCV's)
+    board_views: dict = field(default_factory=dict)  # per camera: BoardViews of the views it found the board in
 
     def as_dict(self) -> dict:
         return {"rms_px": self.rms_px, "views": self.views, "warnings": self.warnings, "intrinsics_std": self.intrinsics_std}
+
+
+@dataclass(frozen=True)
+class BoardViews:
+    """One camera's in-air views as OpenCV fitted them: corners ``(v, k, 2)`` and board poses ``(v, 6)`` (rotation vector, translation; board -> camera)."""
+
+    uv_px: np.ndarray
+    poses: np.ndarray
 
 
 def check_pairs(left: list[Detection], right: list[Detection], where: str) -> None:
@@ -80,7 +89,8 @@ def _calibrate_camera(detections: list[Detection], board: Board, side: str):
     std = dict(zip(names, np.asarray(std_intrinsics).ravel()[:9].tolist()))
     poses = {d.path: (cv2.Rodrigues(r)[0], t.ravel()) for d, r, t in zip(found, rvecs, tvecs)}
     errors = {d.path: float(e) for d, e in zip(found, np.asarray(per_view).ravel())}
-    return float(rms), K, dist.ravel()[:5], poses, errors, std
+    views = BoardViews(np.stack([d.uv_px for d in found]), np.concatenate([np.ravel(rvecs).reshape(-1, 3), np.ravel(tvecs).reshape(-1, 3)], axis=1))
+    return float(rms), K, dist.ravel()[:5], poses, errors, std, views
 
 
 def _relative_pose(pose_left, pose_right):
@@ -98,8 +108,8 @@ def _angle_deg(R_a, R_b) -> float:
 def calibrate_in_air(left: list[Detection], right: list[Detection], board: Board) -> InAirCalibration:
     """Calibrate both cameras and their relative pose from in-air shots (pairs by position in the lists)."""
     check_pairs(left, right, "air")
-    rms_l, K_l, dist_l, poses_l, err_l, std_l = _calibrate_camera(left, board, "left")
-    rms_r, K_r, dist_r, poses_r, err_r, std_r = _calibrate_camera(right, board, "right")
+    rms_l, K_l, dist_l, poses_l, err_l, std_l, views_l = _calibrate_camera(left, board, "left")
+    rms_r, K_r, dist_r, poses_r, err_r, std_r, views_r = _calibrate_camera(right, board, "right")
     pairs = [(a, b) for a, b in zip(left, right) if a.found and b.found]
     if len(pairs) < MIN_PAIRS:
         raise FishnbInputError(
@@ -152,4 +162,5 @@ def calibrate_in_air(left: list[Detection], right: list[Detection], board: Board
     for d in (*left, *right):
         if not d.found:
             warnings.append(f"air: board not found in {d.path}")
-    return InAirCalibration(rig, {"left": rms_l, "right": rms_r, "stereo": rms_stereo}, views, warnings, {"left": std_l, "right": std_r})
+    rms = {"left": rms_l, "right": rms_r, "stereo": rms_stereo}
+    return InAirCalibration(rig, rms, views, warnings, {"left": std_l, "right": std_r}, {"left": views_l, "right": views_r})

@@ -114,7 +114,8 @@ def pad_views(uv_px: np.ndarray, seen: np.ndarray, poses: np.ndarray, total: int
     )
 
 
-def _camera(template: Camera, intrinsics, R, t, n_dist: int) -> Camera:
+def camera_with_intrinsics(template: Camera, intrinsics, R, t, n_dist: int) -> Camera:
+    """``template`` with pose ``(R, t)`` and, unless None, intrinsics ``fx fy cx cy k1 k2 p1 p2 k3`` (INTRINSIC_NAMES)."""
     if intrinsics is None:
         return Camera(template.K, template.dist, R, t, template.size, n_dist)
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
@@ -130,8 +131,8 @@ def unpack(options: Options, model: Model, shared: Float[Array, "s"]) -> tuple[C
     """
     free = options.free_intrinsics
     n_dist = max(model.left.n_dist, model.right.n_dist)
-    left = _camera(model.left, shared[9:18] if free else None, jnp.eye(3), jnp.zeros(3), n_dist)
-    right = _camera(model.right, shared[18:27] if free else None, rotvec_to_matrix(shared[3:6]), shared[6:9], n_dist)
+    left = camera_with_intrinsics(model.left, shared[9:18] if free else None, jnp.eye(3), jnp.zeros(3), n_dist)
+    right = camera_with_intrinsics(model.right, shared[18:27] if free else None, rotvec_to_matrix(shared[3:6]), shared[6:9], n_dist)
     normal = perturb_unit(model.normal0, shared[:2])
     port = FlatPort(normal, shared[2], model.thickness, model.n_air, model.n_glass, model.n_water)
     return left, right, port

@@ -1,45 +1,21 @@
-"""How good a refractive calibration is: residuals, Gauss-Newton covariance, warnings.
+"""How good a refractive calibration is: residuals, uncertainty summaries, warnings.
 
-The covariance of the shared parameters (normal, distance, stereo pose,
-and intrinsics when freed) is ``σ² (JᵀJ)⁻¹`` marginalised over the board
-poses.  ``JᵀJ`` has an arrow shape, a dense shared block ``A``, one 6×6
-block ``D_v`` per board and couplings ``B_v``; the Schur complement
-``S = A − Σ_v B_v D_v⁻¹ B_vᵀ`` is the information about the shared
-parameters alone, and ``σ² S⁻¹`` their covariance.  ``σ²`` is the residual
-variance per scalar residual, ``Σ r² / (m − n)``.  The covariance says how
-far the estimate can be from the truth for corner noise alone; errors of the
-in-air intrinsics (held fixed) come on top.
+The covariance itself (of the glass, the stereo pose and both cameras'
+intrinsics, from the in-air and water problems together) comes from
+:mod:`fishnb.calibration.covariance`; :func:`summarise_covariance` turns it
+into the standard deviations, correlations and their sources that the
+report (``rig.json``'s ``calibration.uncertainty``) holds.
 """
 
-import equinox as eqx
 import numpy as np
 
-from fishnb.calibration import refractive
+from fishnb.calibration.covariance import PARAMETER_NAMES, CalibrationCovariance
 
 # Below this spread of board depths (as a fraction of their mean) the glass
 # distance is poorly observed: every board sees the same refraction.
 MIN_DEPTH_SPREAD = 0.25
 MAX_DISTANCE_STD_MM = 0.5
 OUTLIER_VIEW_FACTOR = 5.0  # a view whose RMS exceeds this many times the median (and 1 px)
-_view_jacobians = eqx.filter_jit(refractive.view_jacobians)
-
-
-def shared_covariance(options, model, shared, poses, views) -> tuple[np.ndarray, float, int]:
-    """Marginal covariance ``(s, s)`` of the shared parameters, ``σ²`` (px²) and the degrees of freedom."""
-    values, jac_shared, jac_pose = (np.asarray(a) for a in _view_jacobians(options, model, shared, poses, views))
-    real = np.asarray(views.real)
-    seen = np.asarray(views.seen)
-    n_params = jac_shared.shape[2] + 6 * int(real.sum())
-    n_residuals = int(seen[real].sum()) * model.board_points.shape[0] * 2
-    dof = max(n_residuals - n_params, 1)
-    sigma2 = float(np.sum(values[real] ** 2) / dof)
-    information = np.zeros((jac_shared.shape[2],) * 2)
-    for v in np.flatnonzero(real):
-        A = jac_shared[v].T @ jac_shared[v]
-        B = jac_shared[v].T @ jac_pose[v]
-        D = jac_pose[v].T @ jac_pose[v]
-        information += A - B @ np.linalg.solve(D, B.T)
-    return sigma2 * np.linalg.pinv(information, rcond=1e-14, hermitian=True), sigma2, dof
 
 
 def view_rms(errors_px: np.ndarray, views) -> np.ndarray:
@@ -52,20 +28,32 @@ def view_rms(errors_px: np.ndarray, views) -> np.ndarray:
     return rms[np.asarray(views.real)]
 
 
-def summarise_covariance(names, covariance: np.ndarray) -> dict:
-    """Standard deviations (normal and rotations in degrees) and the correlation matrix."""
+def glass_and_pose_std(covariance: np.ndarray) -> dict:
+    """Standard deviations of the glass normal (deg, RMS angle ``sqrt(tr Σ_nn)``), distance (mm) and stereo pose."""
     std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
-    correlation = covariance / np.where(std > 0, np.outer(std, std), 1.0)
     deg = np.degrees(1.0)
     return {
-        "names": list(names),
-        "covariance": covariance.tolist(),
-        "correlation": correlation.tolist(),
-        "std": dict(zip(names, std.tolist())),
-        "normal_std_deg": float(np.sqrt(np.trace(covariance[:2, :2])) * deg),
+        "normal_std_deg": float(np.sqrt(max(np.trace(covariance[:2, :2]), 0.0)) * deg),
         "distance_std_mm": float(std[2]),
-        "right_rotation_std_deg": float(np.sqrt(np.trace(covariance[3:6, 3:6])) * deg),
+        "right_rotation_std_deg": float(np.sqrt(max(np.trace(covariance[3:6, 3:6]), 0.0)) * deg),
         "right_translation_std_mm": std[6:9].tolist(),
+    }
+
+
+def summarise_covariance(covariance: CalibrationCovariance, intrinsics_counted: bool) -> dict:
+    """Covariance, standard deviations, correlations, and what corner noise under water and the in-air intrinsics each contribute."""
+    total = covariance.covariance
+    std = np.sqrt(np.clip(np.diag(total), 0.0, None))
+    scale = np.outer(std, std)
+    correlation = np.divide(total, scale, out=np.zeros_like(total), where=scale > 0)  # 0 for parameters held exact
+    return {
+        "names": list(PARAMETER_NAMES),
+        "covariance": total.tolist(),
+        "correlation": correlation.tolist(),
+        "std": dict(zip(PARAMETER_NAMES, std.tolist())),
+        **glass_and_pose_std(total),
+        "intrinsics_counted": intrinsics_counted,
+        "sources": {"water_corners": glass_and_pose_std(covariance.water_corners), "in_air_intrinsics": glass_and_pose_std(covariance.in_air_intrinsics)},
     }
 
 

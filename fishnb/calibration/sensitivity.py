@@ -3,11 +3,13 @@
 Two questions a scientist asks of a calibration:
 
 * *How precise is a length?*  The calibration's covariance ``Σ`` (of the
-  normal, glass distance and stereo pose, :mod:`fishnb.calibration.report`)
-  propagates to a length ``L`` measured at a given place as
-  ``σ_L² = g Σ gᵀ`` with ``g = ∂L/∂θ``: the two end points' pixels are held
-  and re-triangulated through the rig of parameters ``θ``, and JAX
-  differentiates through the triangulation.
+  normal, glass distance, stereo pose and intrinsics,
+  :mod:`fishnb.calibration.covariance`) propagates to a length ``L``
+  measured at a given place as ``σ_L² = g Σ gᵀ`` with ``g = ∂L/∂θ``: the two
+  end points' pixels are held and re-triangulated through the rig of
+  parameters ``θ``, and JAX differentiates through the triangulation
+  (:mod:`fishnb.geometry.uncertainty`).  Keypoint noise of ``σ`` px adds
+  its own part; :func:`error_budget` sets the two side by side over depth.
 * *How wrong is a length if the calibration is off?*  The pixels of a fish
   of known length are projected with the true rig and triangulated with a
   wrong one (glass distance off by X mm, normal off by Y°, the wrong water
@@ -19,18 +21,21 @@ an empirical fit in temperature (0-30 °C), salinity (0-35 ‰) and wavelength
 (400-700 nm): fresh water at 20 °C is 1.3330, sea water (35 ‰) 1.3394.
 """
 
+from functools import partial
+
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from fishnb.calibration import refractive
+from fishnb.calibration.covariance import N_SHARED, full_covariance, point_at, rig_model, rig_parameters, views_at
+from fishnb.geometry import uncertainty as propagation
 from fishnb.geometry.rotation import perturb_unit
 from fishnb.geometry.triangulate import triangulate
 from fishnb.rig import StereoRig
 
-_OPTIONS = refractive.Options()
-N_SHARED = len(refractive.SHARED_NAMES)
+# The parameters of the calibration covariance in three groups, for an error budget.
+PARAMETER_GROUPS = {"glass (normal, distance)": slice(0, 3), "stereo pose": slice(3, N_SHARED), "intrinsics": slice(N_SHARED, None)}
 
 
 def water_index(temperature_c: float = 20.0, salinity_psu: float = 0.0, wavelength_nm: float = 589.0) -> float:
@@ -40,17 +45,6 @@ def water_index(temperature_c: float = 20.0, salinity_psu: float = 0.0, waveleng
         1.31405 + (1.779e-4 - 1.05e-6 * t + 1.6e-8 * t * t) * s - 2.02e-6 * t * t
         + (15.868 + 0.01155 * s - 0.00423 * t) / w - 4382.0 / w**2 + 1.1455e6 / w**3
     )
-
-
-def rig_model(rig: StereoRig) -> refractive.Model:
-    """The refractive model of a rig, with the normal's chart centred on its normal (so ``δ = 0`` is the rig)."""
-    port = rig.port
-    return refractive.Model(rig.left, rig.right, port.normal, port.thickness, port.n_air, port.n_glass, port.n_water, jnp.zeros((1, 3)))
-
-
-def rig_parameters(rig: StereoRig) -> np.ndarray:
-    """The shared parameters ``θ`` of a rig (``δ = 0``, distance, right camera pose)."""
-    return refractive.pack(_OPTIONS, rig.left, rig.right, float(rig.port.distance))
 
 
 def perturbed_rig(rig: StereoRig, distance_error_mm: float = 0.0, normal_error_deg: float = 0.0, normal_azimuth_deg: float = 0.0, n_water=None) -> StereoRig:
@@ -120,30 +114,50 @@ def bias_vs_depth(rig: StereoRig, depths_mm, scenarios: dict, fish_length_mm=60.
 
 
 @eqx.filter_jit
-def _length_gradient(model: refractive.Model, theta, uv_left, uv_right):
-    """``∂L/∂θ`` of the length between two triangulated pixel pairs ``(..., 2, 2)``."""
+def _end_jacobians(model: refractive.Model, theta, uv_left, uv_right):
+    """:class:`fishnb.geometry.uncertainty.PointJacobians` of both ends of fish ``(n, 2, 2)`` pixels."""
+    point = partial(point_at, model)
+    return tuple(propagation.point_jacobians(point, theta, uv_left[:, end], uv_right[:, end]) for end in (0, 1))
 
-    def length(theta, uv_l, uv_r):
-        left, right, port = refractive.unpack(_OPTIONS, model, theta)
-        points = triangulate(left, port, right, port, uv_l, uv_r).p_world
-        return jnp.linalg.norm(points[0] - points[1])
 
-    flat_l, flat_r = uv_left.reshape(-1, 2, 2), uv_right.reshape(-1, 2, 2)
-    grads = jax.vmap(jax.grad(length), in_axes=(None, 0, 0))(theta, flat_l, flat_r)
-    return grads.reshape(*uv_left.shape[:-2], theta.shape[0])
+def length_variances(rig: StereoRig, covariance, ends_world: np.ndarray, keypoint_sd_px: float = 0.0) -> dict:
+    """Variance (mm²) of lengths between end points ``(..., 2, 3)``: ``keypoints`` (pixel noise of ``keypoint_sd_px`` per axis),
+    ``calibration`` (``covariance``, 9 x 9 or 27 x 27, chart centred on ``rig``'s normal), and the calibration's
+    :data:`PARAMETER_GROUPS` each alone."""
+    sigma = full_covariance(covariance)
+    uv_left, uv_right = (np.asarray(uv).reshape(-1, 2, 2) for uv in rig.project(ends_world)[:2])
+    a, b = _end_jacobians(rig_model(rig), jnp.asarray(rig_parameters(rig)), uv_left, uv_right)
+    variances = np.broadcast_to(np.asarray(propagation.pixel_variances(keypoint_sd_px, keypoint_sd_px)), (len(uv_left), 4))
+    parts = propagation.length_variance(a, b, variances, variances, sigma)
+    g = np.asarray(propagation.length_gradient(a, b))
+    shape = ends_world.shape[:-2]
+    out = {"keypoints": np.asarray(parts.keypoints_mm2).reshape(shape), "calibration": np.asarray(parts.rig_mm2).reshape(shape)}
+    for name, block in PARAMETER_GROUPS.items():
+        out[name] = np.einsum("np,pq,nq->n", g[:, block], sigma[block, block], g[:, block]).reshape(shape)
+    return out
 
 
 def length_standard_error(rig: StereoRig, covariance: np.ndarray, ends_world: np.ndarray) -> np.ndarray:
-    """Standard error (mm) of lengths between end points ``(..., 2, 3)`` from the calibration covariance.
+    """Standard error (mm) of lengths between end points ``(..., 2, 3)`` from the calibration covariance alone (see :func:`length_variances`)."""
+    return np.sqrt(length_variances(rig, covariance, ends_world)["calibration"])
 
-    ``covariance`` is that of the report (names ``refractive.SHARED_NAMES``
-    first; intrinsics, if freed, are left out), with the normal's chart
-    centred on ``rig``'s normal.
+
+def error_budget(rig: StereoRig, covariance, depths_mm, keypoint_sd_px: float = 1.0, fish_length_mm: float = 60.0,
+                 lateral=(0.0,), direction=(1.0, 0.0, 0.0), calibration_scale: float = 1.0) -> dict:
+    """Where a length's error comes from, against depth behind the glass: standard errors (mm) of ``total``,
+    ``keypoints``, ``calibration`` and each of :data:`PARAMETER_GROUPS` alone, RMS over the ``lateral`` positions
+    (:func:`fish_grid`; default: the centre of the shared view) where both cameras see the whole fish (NaN elsewhere).
+
+    ``calibration_scale`` multiplies the covariance (e.g. ``n0 / n`` for ``n``
+    instead of ``n0`` calibration shots, whose information adds up).
     """
-    sigma = np.asarray(covariance)[:N_SHARED, :N_SHARED]
-    uv_left, uv_right, _, _ = rig.project(ends_world)
-    grads = np.asarray(_length_gradient(rig_model(rig), jnp.asarray(rig_parameters(rig)), uv_left, uv_right))
-    return np.sqrt(np.einsum("...i,ij,...j->...", grads, sigma, grads))
+    ends, seen = fish_grid(rig, depths_mm, lateral, fish_length_mm, direction)
+    parts = length_variances(rig, calibration_scale * full_covariance(covariance), ends, keypoint_sd_px)
+    count = seen.sum(axis=1)
+    rms = lambda variance: np.where(count > 0, np.sqrt(np.where(seen, variance, 0.0).sum(axis=1) / np.maximum(count, 1)), np.nan)
+    out = {name: rms(variance) for name, variance in parts.items()}
+    out["total"] = np.sqrt(out["keypoints"] ** 2 + out["calibration"] ** 2)
+    return {"depth_mm": np.asarray(depths_mm, float), "keypoint_sd_px": keypoint_sd_px, "fish_length_mm": fish_length_mm, "std_mm": out}
 
 
 def standard_error_map(rig: StereoRig, covariance, depths_mm, lateral, fish_length_mm=60.0, direction=(1.0, 0.0, 0.0)) -> dict:
@@ -154,13 +168,12 @@ def standard_error_map(rig: StereoRig, covariance, depths_mm, lateral, fish_leng
 
 
 def sample_rigs(rig: StereoRig, covariance, n: int, rng: np.random.Generator) -> list[StereoRig]:
-    """Rigs drawn from the calibration's Gaussian uncertainty (for Monte-Carlo checks of the propagation)."""
-    sigma = np.asarray(covariance)[:N_SHARED, :N_SHARED]
+    """Rigs drawn from the calibration's Gaussian uncertainty (9 x 9 or 27 x 27; for Monte-Carlo checks of the propagation)."""
     model = rig_model(rig)
-    draws = rng.multivariate_normal(rig_parameters(rig), sigma, size=n)
+    draws = rng.multivariate_normal(rig_parameters(rig), full_covariance(covariance), size=n)
     out = []
     for theta in draws:
-        left, right, port = refractive.unpack(_OPTIONS, model, jnp.asarray(theta))
+        left, port, right, _ = views_at(model, jnp.asarray(theta))
         out.append(StereoRig(left, right, port, port, rig.extra))
     return out
 
@@ -168,9 +181,11 @@ def sample_rigs(rig: StereoRig, covariance, n: int, rng: np.random.Generator) ->
 __all__ = [
     "bias_map",
     "bias_vs_depth",
+    "error_budget",
     "fish_grid",
     "length_bias",
     "length_standard_error",
+    "length_variances",
     "perturbed_rig",
     "rig_model",
     "sample_rigs",

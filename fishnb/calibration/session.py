@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from fishnb.calibration import covariance as calibration_covariance
 from fishnb.calibration import initial, refractive, report
 from fishnb.calibration.board import Board
 from fishnb.calibration.corners import Detection, detect_files, list_images, read_grey, suggest_board
@@ -31,7 +32,7 @@ class WaterCalibration:
 
     rig: StereoRig
     report: dict
-    covariance: np.ndarray  # of the shared parameters, names in report["uncertainty"]["names"]
+    covariance: np.ndarray  # (27, 27) over fishnb.calibration.covariance.PARAMETER_NAMES, both problems together
     initial_rms_px: np.ndarray  # (v, 2) before the joint refinement
     final_rms_px: np.ndarray  # (v, 2) after
     corner_errors_px: tuple = field(default_factory=tuple)  # (before, after), each (v, 2, k, 2)
@@ -55,12 +56,16 @@ def calibrate_water(
     options: refractive.Options = refractive.Options(),
     names: list[tuple[str, str]] | None = None,
     timer: StageTimer | None = None,
+    intrinsics_covariance: np.ndarray | None = None,
 ) -> WaterCalibration:
     """Glass normal and distance, stereo pose and board poses from corners ``(v, 2, k, 2)`` of submerged boards.
 
     ``seen (v, 2)`` marks which camera found each board.  Without
     ``distance_guess_mm`` the start comes from the grid search of
     :mod:`fishnb.calibration.initial`; with it, from the guess.
+    ``intrinsics_covariance (18, 18)``: the in-air intrinsics' covariance
+    (:func:`fishnb.calibration.covariance.intrinsics_covariance`), carried
+    into the glass and pose; None counts corner noise under water only.
     """
     timer = timer or StageTimer()
     if options.loss not in refractive.LOSSES:
@@ -96,7 +101,8 @@ def calibrate_water(
         normal = perturb_unit(model.normal0, solution.shared[:2])
         model = refractive.Model(model.left, model.right, normal, model.thickness, model.n_air, model.n_glass, model.n_water, model.board_points)
         shared = solution.shared.at[:2].set(0.0)
-        covariance, sigma2, dof = report.shared_covariance(options, model, shared, solution.poses, views)
+        information, sigma2, dof = calibration_covariance.water_information(model, shared, solution.poses, views)
+        joint = calibration_covariance.stacked_covariance(information, sigma2, intrinsics_covariance, options.free_intrinsics)
         errors_after = np.asarray(refractive.all_corner_errors(options, model, shared, solution.poses, views))
     rms_before, rms_after = report.view_rms(errors_before, views), report.view_rms(errors_after, views)
     rig = _rig(options, model, shared)
@@ -104,7 +110,7 @@ def calibrate_water(
     poses = np.asarray(solution.poses)[real]
     board_centres = np.einsum("vij,j->vi", np.asarray(rotvec_to_matrix(jnp.asarray(poses[:, :3]))), board.centre()) + poses[:, 3:]
     depths = board_centres @ np.asarray(normal) - float(rig.port.distance + rig.port.thickness)
-    uncertainty = report.summarise_covariance(options.shared_names(), covariance)
+    uncertainty = report.summarise_covariance(joint, intrinsics_covariance is not None or options.free_intrinsics)
     warnings = report.warnings_for(depths, rms_after, uncertainty["distance_std_mm"], names)
     if not converged:
         warnings.insert(0, f"the joint refinement did not converge ({solution.result}); the rig is the last iterate")
@@ -128,7 +134,7 @@ def calibrate_water(
         "uncertainty": uncertainty,
         "warnings": warnings,
     }
-    return WaterCalibration(rig, out, covariance, rms_before, rms_after, (errors_before[real], errors_after[real]))
+    return WaterCalibration(rig, out, joint.covariance, rms_before, rms_after, (errors_before[real], errors_after[real]))
 
 
 def _rms(per_view_px: np.ndarray) -> float | None:
@@ -232,18 +238,31 @@ def calibrate_folder(
     detections = detect_folder(directory, board, progress, timer)
     with timer.stage("in-air calibration"):
         air = calibrate_in_air(*detections["air"], board)
+        intrinsics, sigma_air = calibration_covariance.intrinsics_covariance(air, board.object_points())
     left, right = detections["water"]
     uv, seen, names = stack_corners(left, right, board)
-    water = calibrate_water(air.rig, board, uv, seen, thickness_mm, n_glass, n_water, n_air, distance_guess_mm, options, names, timer)
+    water = calibrate_water(air.rig, board, uv, seen, thickness_mm, n_glass, n_water, n_air, distance_guess_mm, options, names, timer, intrinsics)
     water.report["warnings"] = air.warnings + _coverage_warnings(detections, air.rig) + [f"water: board not found in {d.path}" for d in left + right if not d.found] + water.report["warnings"]
     water.report["board"] = {"cols": board.cols, "rows": board.rows, "square_mm": board.square_mm}
-    water.report["air"] = air.as_dict()
+    water.report["air"] = {**air.as_dict(), "sigma_px": sigma_air}
     rig = water.rig.with_extra(calibration=water.report)
     return FolderCalibration(rig, air, water, detections)
 
 
 def _px(value) -> str:
     return "-" if value is None else f"{value:.3f} px"
+
+
+def _sources_line(report: dict) -> str:
+    """Where the glass's uncertainty comes from, in one line."""
+    uncertainty = report["uncertainty"]
+    if report["free_intrinsics"]:
+        return "  (intrinsics re-fitted under water: the covariance is that of the water problem alone)"
+    if not uncertainty.get("intrinsics_counted", False):
+        return "  (corner noise under water only: the in-air intrinsics' errors are not counted)"
+    water, air = (uncertainty["sources"][k] for k in ("water_corners", "in_air_intrinsics"))
+    return (f"  of which corner noise under water ± {water['distance_std_mm']:.3f} mm, ± {water['normal_std_deg']:.4f} deg; "
+            f"in-air intrinsics ± {air['distance_std_mm']:.3f} mm, ± {air['normal_std_deg']:.4f} deg")
 
 
 def summary(report: dict) -> str:
@@ -262,6 +281,7 @@ def summary(report: dict) -> str:
         f"(before refinement {_px(rms['before_refinement'])})",
         f"glass distance {report['port']['distance_mm']:.3f} ± {u['distance_std_mm']:.3f} mm, "
         f"normal ({', '.join(f'{c:.5f}' for c in report['port']['normal'])}) ± {u['normal_std_deg']:.4f} deg",
+        _sources_line(report),
         f"baseline {report['baseline_mm']:.2f} mm, right camera rotation ± {u['right_rotation_std_deg']:.4f} deg",
     ]
     start = report["initial"]

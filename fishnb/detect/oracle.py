@@ -48,7 +48,8 @@ class OracleDetector:
         uv = uv + rng.normal(0.0, self.noise_px, uv.shape)
         quality = np.array([QUALITY_CLASSES.index(q) for q in first[f"quality_{side}"]])
         visible = by_fish.reindex(index)[f"visible_{side}"].to_numpy(float).reshape(len(fish), -1) if f"visible_{side}" in by_fish else np.ones(uv.shape[:2])
-        return Detections(boxes, np.ones(len(fish)), np.zeros(len(fish), int), uv, np.where(visible > 0, 0.9, 0.3), np.eye(3)[quality])
+        return Detections(boxes, np.ones(len(fish)), np.zeros(len(fish), int), uv, np.where(visible > 0, 0.9, 0.3), np.eye(3)[quality],
+                          np.full(uv.shape[:2], self.noise_px))  # its keypoints' standard deviation is the noise it adds
 
     keypoint_model = None  # the oracle's keypoints are the truth: there is no keypoint stage to switch on
 

@@ -42,8 +42,10 @@ SHIPPED_KEYPOINT_MODEL = MODELS / "fishnb-keypoints.onnx"
 CROP_SIZE = (192, 80)  # (width, height) of the crop, crop pixels
 MARGIN = 1.25  # the crop's width over the box's extent along the fish axis
 MIN_SPREAD = 0.3  # keypoints spread over less than this share of the box diagonal: use the box's long side
-MAX_END_SHIFT = 0.15  # two detections whose mouth and caudal fin lie this close (share of the length) are one fish
+MAX_END_SHIFT = 0.15  # a detection whose ends lie this close (share of the length) to another's axis is on that fish
 MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
+BOX_EDGES = ("x1", "y1", "x2", "y2")
+MIN_VISIBLE = 0.5  # the box is drawn from the keypoints only where all of them are this likely visible
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,7 @@ class KeypointModel:
     input_name: str
     crop_size: tuple[int, int]
     margin: float
+    box_margins: dict | None = None  # see :func:`keypoint_boxes`; None: the detector's boxes stay
 
 
 def load_keypoint_model(path: str | Path | None = None, providers: list[str] | None = None, threads: int | None = None) -> KeypointModel:
@@ -75,7 +78,11 @@ def load_keypoint_model(path: str | Path | None = None, providers: list[str] | N
         raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata cannot be read ({type(err).__name__}: {err}); export the keypoint stage again") from None
     if keypoints != KEYPOINTS:
         raise FishnbInputError(f"{path}: the model predicts keypoints {settings.get('keypoints')}; fishnb needs {', '.join(KEYPOINTS)}")
-    return KeypointModel(session, path, session.get_inputs()[0].name, crop_size, margin)
+    box_margins = settings.get("box_margins")
+    if box_margins is not None and not (isinstance(box_margins, dict) and set(box_margins) == set(BOX_EDGES)
+                                        and all(np.shape(v) == (3,) and np.isfinite(v).all() for v in box_margins.values())):
+        raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has no valid 'box_margins' (three numbers per edge of {', '.join(BOX_EDGES)})")
+    return KeypointModel(session, path, session.get_inputs()[0].name, crop_size, margin, box_margins)
 
 
 def axis_angles(boxes_px: np.ndarray, keypoints_px: np.ndarray, min_spread: float = MIN_SPREAD) -> np.ndarray:
@@ -165,6 +172,39 @@ def run_keypoint_model(model: KeypointModel, blob: np.ndarray) -> KeypointOutput
     return KeypointOutput(*(a.astype(np.float64) for a in model.session.run(None, {model.input_name: blob})))
 
 
+def _box_features(keypoints_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The keypoints' bounding box ``(n, 2)`` low and high corners, and per image axis ``(2, n, 3)`` the features
+    ``L |e_i|, L |n_i|, 1`` of :func:`keypoint_boxes` (``L e`` the mouth -> caudal-fin vector, ``n`` its normal)."""
+    axis = keypoints_px[:, CAUDAL] - keypoints_px[:, MOUTH]
+    length = np.linalg.norm(axis, axis=-1)
+    unit = axis / np.where(length > 0, length, 1.0)[:, None]
+    features = np.stack([np.stack([length * np.abs(unit[:, i]), length * np.abs(unit[:, 1 - i]), np.ones_like(length)], axis=-1) for i in (0, 1)])
+    return keypoints_px.min(axis=1), keypoints_px.max(axis=1), features
+
+
+def keypoint_boxes(keypoints_px: np.ndarray, box_margins: dict) -> np.ndarray:
+    """``(n, 4)`` boxes of fish drawn around their keypoints ``(n, 5, 2)``.
+
+    The fish's outline reaches past its keypoints (fins, belly, snout) by an
+    amount that grows with its length and depends on how it lies: edge
+    ``x1`` lies ``a L |e_x| + b L |n_x| + c`` left of the leftmost keypoint,
+    with ``(a, b, c) = box_margins["x1"]`` (likewise ``y1`` with the ``y``
+    components, and ``x2``, ``y2`` beyond the largest coordinate).  The
+    coefficients are least squares on labelled fish (:func:`fit_box_margins`)
+    and ship in the keypoint model's metadata.
+    """
+    low, high, features = _box_features(keypoints_px)
+    margin = {edge: features[i % 2] @ np.asarray(box_margins[edge], float) for i, edge in enumerate(BOX_EDGES)}
+    return np.stack([low[:, 0] - margin["x1"], low[:, 1] - margin["y1"], high[:, 0] + margin["x2"], high[:, 1] + margin["y2"]], axis=-1)
+
+
+def fit_box_margins(keypoints_px: np.ndarray, boxes_px: np.ndarray) -> dict:
+    """The ``box_margins`` of :func:`keypoint_boxes` that fit labelled fish (``(n, 5, 2)`` keypoints, ``(n, 4)`` boxes) best."""
+    low, high, features = _box_features(keypoints_px)
+    beyond = {"x1": low[:, 0] - boxes_px[:, 0], "y1": low[:, 1] - boxes_px[:, 1], "x2": boxes_px[:, 2] - high[:, 0], "y2": boxes_px[:, 3] - high[:, 1]}
+    return {edge: np.linalg.lstsq(features[i % 2], beyond[edge], rcond=None)[0].round(4).tolist() for i, edge in enumerate(BOX_EDGES)}
+
+
 def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detections: list[Detections], timer: StageTimer | None = None) -> list[Detections]:
     """The detections of several images with keypoints and quality found again by the keypoint stage (one network call).
 
@@ -173,8 +213,12 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
     ``s sqrt(b_x^2 + b_y^2)`` per keypoint (Laplace scales ``b`` in crop
     pixels, ``s`` image pixels per crop pixel: the per-axis standard
     deviation of an isotropic error of the same mean square), and its
-    ``quality_prob`` the network's, judged at full resolution; a second box
-    on a fish another box already holds is dropped (:func:`one_per_fish`).
+    ``quality_prob`` the network's, judged at full resolution; where all five
+    keypoints are likely visible and the model carries ``box_margins``, the
+    box is drawn around the keypoints (:func:`keypoint_boxes`: the detector's
+    box centres are off by 30 px and more on a tenth of the large fish, at its
+    0.42x scale); a second box on a fish another box already holds is dropped
+    (:func:`one_per_fish`).
     Time goes to ``timer``'s stages ``keypoints crop`` and ``keypoints network``.
     """
     timer = timer or StageTimer()
@@ -186,14 +230,21 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
         output = run_keypoint_model(model, blob)
     timer.add("keypoints fish", 0.0, len(blob))  # a count, for the time per fish
     out, start = [], 0
-    for d, t in zip(detections, transforms):
+    for image, d, t in zip(images_bgr, detections, transforms):
         part = slice(start, start + len(d))
         scale = np.hypot(t[:, 0, 0], t[:, 1, 0])[:, None]
         quality = np.exp(output.quality[part] - output.quality[part].max(axis=1, keepdims=True))
+        keypoints, visible = to_image_px(output.keypoints[part], t), 1 / (1 + np.exp(-output.visible[part]))
+        boxes = d.boxes_px
+        if model.box_margins is not None:
+            height, width = image.shape[:2]
+            drawn = np.clip(keypoint_boxes(keypoints, model.box_margins), 0.0, [width, height, width, height])
+            boxes = np.where((visible >= MIN_VISIBLE).all(axis=1)[:, None], drawn, boxes)
         out.append(replace(
             d,
-            keypoints_px=to_image_px(output.keypoints[part], t),
-            keypoint_conf=1 / (1 + np.exp(-output.visible[part])),
+            boxes_px=boxes,
+            keypoints_px=keypoints,
+            keypoint_conf=visible,
             keypoint_sd_px=scale * np.sqrt(np.exp(2 * output.log_scale[part]).sum(axis=-1)),
             quality_prob=quality / quality.sum(axis=1, keepdims=True),
         ))
@@ -202,20 +253,32 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
 
 
 def one_per_fish(detections: Detections, max_share: float = MAX_END_SHIFT) -> Detections:
-    """The detections without those whose two ends (mouth and caudal fin, either way round) lie within
-    ``max_share`` of the fish's length of a higher-scoring detection's: two boxes on one fish.
+    """The detections without those that lie on another's fish: two boxes on one fish.
+
+    Detection ``j`` lies on detection ``i``'s fish when both of its ends
+    (mouth and caudal fin) are within ``max_share`` of ``i``'s length of
+    ``i``'s mouth → caudal-fin segment.  Of two such detections the one
+    inside the other is dropped (a box cut short makes the keypoint stage find
+    a part of the fish); of two on each other (the same ends, either way
+    round) the lower-scoring one.
 
     The detector's non-maximum suppression keeps two boxes on one fish when
     they overlap by less than its IoU threshold (common for thin, diagonal
-    fish); the keypoint stage finds the same ends in both, which no two fish
-    share.
+    fish); the keypoint stage finds ends on one axis in both, which no two
+    fish share.
     """
     ends = detections.keypoints_px[:, [MOUTH, CAUDAL]]
     if len(ends) < 2:
         return detections
-    length = np.linalg.norm(ends[:, 0] - ends[:, 1], axis=-1)
-    same = np.linalg.norm(ends[:, None] - ends[None], axis=-1).max(axis=-1)
-    swapped = np.linalg.norm(ends[:, None] - ends[None, :, ::-1], axis=-1).max(axis=-1)
-    close = np.fmin(same, swapped) < max_share * np.minimum(length[:, None], length[None])
-    earlier = np.tril(close, k=-1)  # detections come best first: one is dropped for a better one on its fish
-    return detections.take(~earlier.any(axis=1))
+    axis = ends[:, 1] - ends[:, 0]
+    length = np.linalg.norm(axis, axis=-1)
+    # ends of j (axis 1) in the frame of i's segment (axis 0): along in units of i's length, across in the same unit
+    offset = ends[None, :, :, :] - ends[:, None, None, 0, :]  # (i, j, end, 2)
+    along = np.einsum("ijek,ik->ije", offset, axis) / length[:, None, None] ** 2
+    across = np.abs(offset[..., 0] * axis[:, None, None, 1] - offset[..., 1] * axis[:, None, None, 0]) / length[:, None, None] ** 2
+    on = ((along >= -max_share) & (along <= 1 + max_share) & (across <= max_share)).all(axis=-1)  # on[i, j]: j lies on i's fish
+    np.fill_diagonal(on, False)
+    mutual = on & on.T
+    earlier = np.tril(np.ones_like(on), k=-1).astype(bool)  # detections come best first
+    dropped = (on.T & ~mutual).any(axis=1) | (mutual & earlier).any(axis=1)
+    return detections.take(~dropped)

@@ -132,22 +132,49 @@ def undistort(
 
     Returns the normalised undistorted points and a mask that is False where
     Newton did not reach the tolerance (beyond the fold of the distortion
-    polynomial); those points are NaN.
+    polynomial); those points are NaN.  Derivatives are implicit
+    (:func:`_newton_undistort`), not through the iterations.
     """
-
-    def newton_step(xy, _):
-        residual, col_x, col_y = pointwise_jacobian(lambda p: distort(dist, p) - xy_distorted, xy)
-        a, c = col_x[..., 0], col_x[..., 1]
-        b, d = col_y[..., 0], col_y[..., 1]
-        det = a * d - b * c
-        step_x = (d * residual[..., 0] - b * residual[..., 1]) / det
-        step_y = (a * residual[..., 1] - c * residual[..., 0]) / det
-        return xy - jnp.stack([step_x, step_y], axis=-1), None
-
-    xy, _ = jax.lax.scan(newton_step, xy_distorted, None, length=_UNDISTORT_STEPS)
+    xy = _newton_undistort(dist, xy_distorted)
     error = jnp.linalg.norm(distort(dist, xy) - xy_distorted, axis=-1)
     valid = (error < _UNDISTORT_TOL) & (jnp.sum(xy * xy, -1) < fold_radius(dist) ** 2)
     return jnp.where(valid[..., None], xy, jnp.nan), valid
+
+
+def _solve_2x2(col_x, col_y, rhs):
+    """``[col_x col_y]⁻¹ rhs`` for every point (Cramer's rule)."""
+    a, c = col_x[..., 0], col_x[..., 1]
+    b, d = col_y[..., 0], col_y[..., 1]
+    det = a * d - b * c
+    return jnp.stack([(d * rhs[..., 0] - b * rhs[..., 1]) / det, (a * rhs[..., 1] - c * rhs[..., 0]) / det], axis=-1)
+
+
+@jax.custom_jvp
+def _newton_undistort(dist, xy_distorted):
+    """``_UNDISTORT_STEPS`` Newton steps on ``distort(dist, xy) = xy_distorted`` from ``xy = xy_distorted``."""
+
+    def newton_step(xy, _):
+        residual, col_x, col_y = pointwise_jacobian(lambda p: distort(dist, p) - xy_distorted, xy)
+        return xy - _solve_2x2(col_x, col_y, residual), None
+
+    xy, _ = jax.lax.scan(newton_step, xy_distorted, None, length=_UNDISTORT_STEPS)
+    return xy
+
+
+@_newton_undistort.defjvp
+def _newton_undistort_jvp(primals, tangents):
+    """Implicit derivative at the root: ``∂distort/∂xy · dxy + ∂distort/∂dist · ddist = dxy_distorted``.
+
+    Newton converges to float64 precision, so this is the derivative of the
+    exact inverse, at the cost of one 2x2 solve instead of a pass through
+    every iteration.
+    """
+    dist, xy_distorted = primals
+    d_dist, d_distorted = tangents
+    xy = _newton_undistort(dist, xy_distorted)
+    _, col_x, col_y = pointwise_jacobian(lambda p: distort(dist, p), xy)
+    _, moved = jax.jvp(lambda d: distort(d, xy), (dist,), (d_dist,))
+    return xy, _solve_2x2(col_x, col_y, d_distorted - moved)
 
 
 def pointwise_jacobian(f, xy: Float[Array, "*batch 2"]):

@@ -7,6 +7,9 @@ pooled when there are several): ``model`` (the one to believe:
 (Gauss-Newton, scaled by ``sigma_scale``), ``covariance``, ``correlation``,
 ``corr_L_inf_k``, ``bootstrap`` (refit sds and 95 % intervals),
 ``linear_slope_mm_per_day`` (+ ``_sd``) and the ``linear`` fit, ``n_sessions``,
+``spread`` (the median over the fitted sessions of the measurement error and
+the real size variation between fish, and the share of the variance that is
+measurement error, :func:`fishnb.growth.sessions.variance_components`),
 ``anomalies`` and ``warnings`` in words; per group the same under ``groups``
 and the differences under ``comparison``.
 """
@@ -20,6 +23,7 @@ import pandas as pd
 from fishnb.growth.fit import PARAMETERS
 
 FORMAT_VERSION = 1
+SPREAD_COLUMNS = ("measurement_sd_mm", "between_fish_sd_mm", "measurement_share")
 
 
 def _clean(value):
@@ -66,6 +70,7 @@ def group_fields(growth) -> dict:
         "slope_mm_per_day": line.slope_mm_per_day, "slope_mm_per_day_sd": line.slope_sd,
         "chi2": line.chi2, "dof": line.dof, "sigma_scale": line.sigma_scale,
     }
+    out["spread"] = {name: float(used[name].median()) if len(used) else None for name in SPREAD_COLUMNS}
     out["anomalies"] = [a.as_dict() for a in growth.anomalies]
     out["warnings"] = list(growth.warnings)
     return out
@@ -107,6 +112,14 @@ def _fmt(value, sd, digits) -> str:
     return f"{value:.{digits}f} +- {sd:.{digits}f}" if sd is not None and np.isfinite(sd) else f"{value:.{digits}f}"
 
 
+def _spread_text(row) -> str:
+    """How much of a session's spread is measurement error, in words (empty without measurement errors)."""
+    if not np.isfinite(row.measurement_share):
+        return ""
+    return (f"; spread: fish differ by {row.between_fish_sd_mm:.1f} mm (sd), measurement error {row.measurement_sd_mm:.1f} mm "
+            f"({100 * row.measurement_share:.0f} % of the variance)")
+
+
 def fit_lines(growth, indent: str = "") -> list[str]:
     """The fits of one group in a few readable lines."""
     lines = []
@@ -142,7 +155,7 @@ def summary_lines(analysis) -> list[str]:
         indent = "  " if len(analysis.groups) > 1 else ""
         for row in growth.sessions.itertuples():
             lines.append(f"{indent}{row.session} (day {row.day:.0f}): {row.n_tracks} tracks, median {row.median_mm:.1f} mm "
-                         f"[{row.median_ci_low_mm:.1f}, {row.median_ci_high_mm:.1f}], IQR {row.iqr_mm:.1f} mm" + ("" if row.in_fit else "  (not fitted)"))
+                         f"[{row.median_ci_low_mm:.1f}, {row.median_ci_high_mm:.1f}], IQR {row.iqr_mm:.1f} mm" + _spread_text(row) + ("" if row.in_fit else "  (not fitted)"))
         lines += fit_lines(growth, indent)
     if len(analysis.groups) > 1:
         lines.append(f"{analysis.overall.group}:")
@@ -162,13 +175,16 @@ def _markdown_table(table: pd.DataFrame, digits: int = 2) -> str:
 
 
 SESSION_REPORT_COLUMNS = ["group", "session", "day", "n_tracks", "median_mm", "median_ci_low_mm", "median_ci_high_mm",
-                          "trimmed_mean_mm", "iqr_mm", "expected_mm", "anomalies"]
+                          "trimmed_mean_mm", "iqr_mm", "between_fish_sd_mm", "measurement_sd_mm", "expected_mm", "anomalies"]
 
 
 def report_markdown(analysis, figures: dict) -> str:
     """A short Markdown report: data, fits, anomalies, sessions, figures (``figures`` maps a title to a file name)."""
     parts = ["# Growth statistics\n", "Produced by `fishnb growth`. Lengths are medians over tracks (one per fish seen in a clip); "
-             "intervals are 95 % bootstrap intervals; +- values are one standard deviation.\n", "## Summary\n", "```"]
+             "intervals are 95 % bootstrap intervals; +- values are one standard deviation. Where the measurements carry their "
+             "standard errors, `between_fish_sd_mm` is the real size variation between the fish of a session and "
+             "`measurement_sd_mm` the typical measurement error of a track's length (the two add in quadrature to the spread).\n",
+             "## Summary\n", "```"]
     parts += summary_lines(analysis) + ["```\n"]
     if analysis.anomalies:
         parts.append("## Anomalies\n")

@@ -7,7 +7,19 @@ robust like the median but less grainy) and, from ``B`` resamples of the
 tracks with replacement (percentile bootstrap, Efron & Tibshirani 1993), the
 standard errors and ``ci`` intervals of the median, the trimmed mean and the
 interquartile range (and the standard error of its logarithm, for ratios).  The median's standard error weights the session in the
-growth fit; the resampled medians feed the fit's bootstrap.
+growth fit; the resampled medians feed the fit's bootstrap.  Resampling
+tracks carries both the fish's real size differences and their measurement
+errors into that standard error, which is why the fit needs no other weight.
+
+Where the tracks have measurement errors ``σ_i`` (``length_sd_mm``), the
+spread splits into its two parts (:func:`variance_components`, the method
+of moments of a random-effects model ``L_i = μ + b_i + e_i``, ``var b = τ²``,
+``var e_i = σ_i²``): the track lengths' variance ``s²`` is ``τ² + mean σ²``, so
+the real size variation between fish is ``τ² = max(s² - mean σ², 0)`` and the
+share of measurement error ``mean σ² / s²``.  The efficient mean of such a
+sample weights each fish by ``1 / (τ² + σ_i²)``: ``weighted_mean_mm`` with
+standard error ``(Σ w_i)^(-1/2)`` (DerSimonian and Laird 1986) - almost the
+plain mean when fish differ far more than they are mis-measured.
 """
 
 import zlib
@@ -80,12 +92,28 @@ def summarise_lengths(lengths_mm: np.ndarray, rng: np.random.Generator, options:
     return summary, medians
 
 
+def variance_components(lengths_mm: np.ndarray, sd_mm: np.ndarray) -> dict:
+    """Measurement error vs real size variation of one sample of track lengths, and its random-effects mean (module docstring).
+
+    All NaN unless every track has a measurement error and there are two tracks or more.
+    """
+    x, sd = np.asarray(lengths_mm, float), np.asarray(sd_mm, float)
+    keys = ("measurement_sd_mm", "between_fish_sd_mm", "measurement_share", "weighted_mean_mm", "weighted_mean_se_mm")
+    if len(x) < 2 or not np.isfinite(sd).all():
+        return dict.fromkeys(keys, np.nan)
+    total, measurement = x.var(ddof=1), float(np.mean(sd**2))
+    between = max(total - measurement, 0.0)
+    weights = 1.0 / (between + sd**2)
+    share = min(measurement / total, 1.0) if total > 0 else 1.0
+    return dict(zip(keys, (np.sqrt(measurement), np.sqrt(between), share, float(weights @ x / weights.sum()), float(weights.sum() ** -0.5))))
+
+
 def summarise_sessions(tracks: pd.DataFrame, options: SessionOptions = SessionOptions()) -> Sessions:
     """One summary row per group and session from the track table (:func:`fishnb.growth.tracks.track_lengths`).
 
     Columns: ``group, session, day, n_measurements, n_tracks, n_linked`` (tracks
-    of more than one measurement), the statistics of :func:`summarise_lengths`,
-    and ``in_fit`` (at least ``min_tracks`` tracks).  Each session draws its own
+    of more than one measurement), the statistics of :func:`summarise_lengths`
+    and :func:`variance_components`, and ``in_fit`` (at least ``min_tracks`` tracks).  Each session draws its own
     random stream from ``(seed, group, day)``, so results do not depend on which other
     sessions are present.
     """
@@ -94,6 +122,7 @@ def summarise_sessions(tracks: pd.DataFrame, options: SessionOptions = SessionOp
         day = float(part["day"].iloc[0])
         rng = np.random.default_rng([options.seed, zlib.crc32(str(group).encode()), int(round(day * 1440))])
         summary, boot = summarise_lengths(part["length_mm"].to_numpy(), rng, options)
+        summary.update(variance_components(part["length_mm"].to_numpy(), part.get("length_sd_mm", pd.Series(np.nan, index=part.index)).to_numpy()))
         counts = {"n_measurements": int(part["n_measurements"].sum()), "n_linked": int((part["n_measurements"] > 1).sum())}
         rows.append({"group": group, "session": session, "day": day, **counts, **summary})
         medians.append(boot)

@@ -15,7 +15,8 @@ frame is missed with probability ``miss_rate``, else measured with
 
 * length noise ``length_sd_mm / max(sin a, 0.25)``, ``a`` the angle between
   the fish's axis and the optical axis (a fish heading at the camera is
-  foreshortened and measured worse),
+  foreshortened and measured worse), reported as the row's ``length_sd_mm``
+  as ``fishnb measure`` reports its standard error,
 * quality classes per view drawn from a score that rises with ``a``, box
   aspect ``~ 4 sin a``, and
 * outliers (a bad match or a bent fish: length x U(0.55, 0.85) or
@@ -147,13 +148,14 @@ def observe(rng, true_length_mm, centre_mm, heading, simulation: MeasurementSimu
     worst = np.minimum(*(np.array([rank[q] for q in side], int).reshape(n) for side in quality))
     outlier = rng.random(n) < simulation.outlier_rate * np.array([OUTLIER_FACTOR[q] for q in QUALITY_CLASSES])[worst]
     factor = np.where(rng.random(n) < 0.5, rng.uniform(0.55, 0.85, n), rng.uniform(1.15, 1.45, n))
-    length = true_length_mm + rng.normal(0, 1, n) * simulation.length_sd_mm / np.maximum(sine, 0.25)
+    sd = simulation.length_sd_mm / np.maximum(sine, 0.25)
+    length = true_length_mm + rng.normal(0, 1, n) * sd
     length = np.where(outlier, true_length_mm * factor, length)
     missed = rng.random(n) < simulation.miss_rate
     centre = centre_mm + rng.normal(0, 1.0, (n, 3))
     columns = {
         "status": np.where(missed, "dropped", "measured"), "reason": np.where(missed, "not matched (simulated)", ""),
-        "length_mm": np.where(missed, np.nan, length),
+        "length_mm": np.where(missed, np.nan, length), "length_sd_mm": np.where(missed, np.nan, sd),
         "quality_left": quality[0], "quality_right": quality[1], "p_high_left": p_high[0], "p_high_right": p_high[1],
         "box_aspect_left": np.maximum(4 * sine, 1.0) * rng.uniform(0.92, 1.08, n),
         "box_aspect_right": np.maximum(4 * sine, 1.0) * rng.uniform(0.92, 1.08, n),
@@ -198,6 +200,7 @@ def measurements_from_truth(truth: pd.DataFrame, rng: np.random.Generator, simul
     columns["status"] = np.where(unseen, "dropped", columns["status"])
     columns["reason"] = np.where(unseen, "outside a view", columns["reason"])
     columns["length_mm"] = np.where(unseen, np.nan, columns["length_mm"])
+    columns["length_sd_mm"] = np.where(unseen, np.nan, columns["length_sd_mm"])
     pairs = fish.index.get_level_values("pair")
     out = pd.DataFrame({
         "pair": pairs, "session": fish["session"].to_numpy(), "clip": fish["clip"].to_numpy(), "frame": fish["frame"].to_numpy(),

@@ -32,7 +32,7 @@ from fishnb.validate import check_distinct, parse_timestamp
 
 REQUIRED_COLUMNS = ("session", "length_mm")
 NUMERIC_COLUMNS = (
-    "length_mm", "frame", "time_s", "p_high_left", "p_high_right", "box_aspect_left", "box_aspect_right",
+    "length_mm", "length_sd_mm", "frame", "time_s", "p_high_left", "p_high_right", "box_aspect_left", "box_aspect_right",
     "direction_angle_deg", "reprojection_px", *(f"{k}_{axis}" for k in KEYPOINTS for axis in "xyz"),
 )
 FILE_GROUPS = "file"

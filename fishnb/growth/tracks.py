@@ -16,7 +16,14 @@ scaled median absolute deviation and interquartile range as its spread and
 ``n`` - the "length per fish or track" that users of stereo-video tools such
 as VIAME ask for.  Track medians shrug off the odd bad frame (a bent fish, a
 wrong keypoint) and stop a fish that stays in view from counting many times
-in the session's distribution.
+in the session's distribution.  Where the table gives each measurement's
+standard error (``length_sd_mm``, as ``fishnb measure`` writes it), the
+median is weighted by the precisions ``w_i = 1 / σ_i²`` (the robust
+counterpart of the inverse-variance mean, the right estimator for repeated
+measurements of one fish), and the track's own measurement error is
+``length_sd_mm = sqrt(c / Σ w_i)``, ``c = π/2`` (the median's large-sample
+efficiency under Gaussian errors) for three or more measurements and 1 for
+one or two (a median of two is their mean).
 """
 
 from dataclasses import asdict, dataclass
@@ -25,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 MAD_TO_SD = 1.4826  # MAD of a normal distribution x 1.4826 = its standard deviation
+MEDIAN_VARIANCE_FACTOR = np.pi / 2  # var(median) / var(mean) of many Gaussian measurements
 TRACK_KEYS = ["group", "session", "track"]
 
 
@@ -131,20 +139,52 @@ def _single_labels(table: pd.DataFrame, several_files: bool) -> pd.Series:
     return (table["source"] + ":" + labels) if several_files else labels
 
 
-def track_lengths(table: pd.DataFrame) -> pd.DataFrame:
-    """One row per track: ``group, session, day, track, n_measurements, length_mm`` (median), ``mad_mm, iqr_mm``.
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """The ``m`` minimising ``Σ w_i |x_i - m|``: where the sorted cumulative weight passes half the total.
 
-    ``mad_mm`` is the median absolute deviation scaled to a standard deviation
-    (NaN for a single measurement).  Simulated tables (with ``true_fish``)
-    also get the track's most common ``true_fish`` and its share, ``purity``.
+    When it reaches exactly one half at a value, the mean of that value and
+    the next (so equal weights give :func:`numpy.median`).
+    """
+    order = np.argsort(values, kind="stable")
+    x, w = values[order], weights[order]
+    cumulative = np.cumsum(w)
+    half = 0.5 * cumulative[-1]
+    i = int(np.searchsorted(cumulative, half))
+    if np.isclose(cumulative[i], half, rtol=1e-12, atol=0.0) and i + 1 < len(x):
+        return 0.5 * (x[i] + x[i + 1])
+    return float(x[i])
+
+
+def _track_estimate(rows: pd.DataFrame) -> pd.Series:
+    """A track's length and its measurement error (module docstring); the plain median and NaN without ``length_sd_mm``."""
+    x = rows["length_mm"].to_numpy(float)
+    sd = rows["length_sd_mm"].to_numpy(float) if "length_sd_mm" in rows else np.full(len(x), np.nan)
+    if not (np.isfinite(sd).all() and (sd > 0).all()):
+        return pd.Series({"length_mm": float(np.median(x)), "length_sd_mm": np.nan})
+    weights = 1.0 / sd**2
+    factor = MEDIAN_VARIANCE_FACTOR if len(x) >= 3 else 1.0
+    return pd.Series({"length_mm": weighted_median(x, weights), "length_sd_mm": float(np.sqrt(factor / weights.sum()))})
+
+
+def track_lengths(table: pd.DataFrame) -> pd.DataFrame:
+    """One row per track: ``group, session, day, track, n_measurements, length_mm, length_sd_mm, mad_mm, iqr_mm``.
+
+    ``length_mm`` is the (precision-weighted) median and ``length_sd_mm`` its
+    measurement error (module docstring); ``mad_mm`` is the median absolute
+    deviation scaled to a standard deviation (NaN for a single measurement).
+    Simulated tables (with ``true_fish``) also get the track's most common
+    ``true_fish`` and its share, ``purity``.
     """
     grouped = table.groupby(TRACK_KEYS, sort=False)
     lengths = grouped["length_mm"]
     median = lengths.transform("median")
+    columns = [c for c in ("length_mm", "length_sd_mm") if c in table.columns]
+    estimate = grouped[columns].apply(_track_estimate)
     out = pd.DataFrame({
         "day": grouped["day"].first(),
         "n_measurements": lengths.size(),
-        "length_mm": lengths.median(),
+        "length_mm": estimate["length_mm"],
+        "length_sd_mm": estimate["length_sd_mm"],
         "mad_mm": (table["length_mm"] - median).abs().groupby([table[k] for k in TRACK_KEYS], sort=False).median() * MAD_TO_SD,
         "iqr_mm": lengths.quantile(0.75) - lengths.quantile(0.25),
     })

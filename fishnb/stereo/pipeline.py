@@ -3,7 +3,8 @@
 :func:`measure_pair` returns one row per matched fish - kept or dropped,
 with the reason - carrying everything needed to audit it later: both
 detections (boxes, scores, quality), the keypoints used in both images, the
-3D keypoints, the reprojection error, the match cost, and the length.
+3D keypoints, the reprojection error, the match cost, the length and its
+standard error (:mod:`fishnb.stereo.uncertainty`).
 """
 
 import numpy as np
@@ -14,6 +15,7 @@ from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.filters import axis_angle_deg, box_aspect, drop_reasons
 from fishnb.stereo.matching import Matches, match, pad_rows, padded_size
 from fishnb.stereo.refine import band_mask, refine_keypoints
+from fishnb.stereo.uncertainty import fish_uncertainty, keypoint_sd_px, uncertainty_columns
 from fishnb.timing import StageTimer
 
 MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
@@ -77,6 +79,9 @@ def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: Pipe
             uv_right[survivors], refined[survivors] = refinement.uv_right, refinement.refined
     with timer.stage("triangulate"):
         points, rms, valid = triangulate_keypoints(rig, uv_left, uv_right, config.refine_points)
+    with timer.stage("uncertainty"):
+        sd_left, sd_right = keypoint_sd_px(left)[i], keypoint_sd_px(right)[j]
+        spread = uncertainty_columns(fish_uncertainty(rig, uv_left, uv_right, sd_left, sd_right), sd_left, sd_right)
     with timer.stage("filter"):
         measurable = valid[:, MOUTH] & valid[:, CAUDAL]
         length = np.linalg.norm(points[:, MOUTH] - points[:, CAUDAL], axis=-1)
@@ -87,6 +92,7 @@ def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: Pipe
         "pair": pair,
         "fish": [f"{pair}:{n}" for n in range(len(i))],
         "length_mm": np.where(kept, length, np.nan),
+        "length_sd_mm": np.where(measurable, spread.pop("length_sd_mm"), np.nan),
         "status": np.where(kept, "measured", "dropped"),
         "reason": reasons,
         "components": config.components,
@@ -110,4 +116,5 @@ def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: Pipe
         columns[f"{name}_u_right"], columns[f"{name}_v_right"] = uv_right[:, k, 0], uv_right[:, k, 1]
         for a, axis in enumerate("xyz"):
             columns[f"{name}_{axis}"] = points[:, k, a]
+    columns.update(spread)
     return pd.DataFrame(columns)

@@ -34,7 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=int, default=2, help="data-loader workers (ultralytics uses none on the CPU)")
     g.add_argument("--device", default="cpu", help="cpu, 0 (first CUDA GPU), ...")
     g.add_argument("--resume", action="store_true", help="continue an interrupted stage 1 from RUN/stage1/weights/last.pt")
-    g.add_argument("--init", metavar="WEIGHTS", help="start stage 1 from an earlier run's RUN/stage1/weights/best.pt instead of from scratch")
+    g.add_argument("--init", metavar="WEIGHTS", help="start stage 1 from an earlier run's RUN/stage1/weights/best.pt or an exported detector (.onnx, "
+                   "which a run without stage 1 evaluates) instead of from scratch")
     g.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", type=_setting,
                    help="more ultralytics training settings, e.g. warmup_epochs=1 scale=0.3 (numbers and true/false are parsed)")
     g.add_argument("--seed", type=int, default=0)
@@ -47,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quality-images", type=int, default=0, help="at most this many training images (0: all; features are cached in memory)")
     g = p.add_argument_group("keypoint stage [Kp] (a top-down network on full-resolution crops of each fish)")
     g.add_argument("--kp-data", nargs="+", help="datasets whose fish it learns (default: --data); --eval sets choose its best epoch")
-    g.add_argument("--kp-epochs", type=int, default=24)
+    g.add_argument("--kp-epochs", type=int, default=20)
     g.add_argument("--kp-batch", type=int, default=64)
     g.add_argument("--kp-lr", type=float, default=3e-3)
     g.add_argument("--kp-width", type=int, default=16, help="channels of its first stage (default %(default)s)")

@@ -26,8 +26,9 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from fishnb.detect.topdown import CROP_SIZE, MARGIN, METADATA_TOPDOWN, crops_blob
+from fishnb.detect.topdown import CROP_SIZE, MARGIN, METADATA_TOPDOWN, crops_blob, fit_box_margins
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.train.dataset import read_dataset
 from fishnb.train.keypoint_data import MOUTH, CAUDAL, CropSampler, Jitter, photometric
 from fishnb.train.keypoint_net import ExportWrapper, KeypointNet
 
@@ -57,8 +58,8 @@ def keypoint_loss(outputs, target: torch.Tensor, state: torch.Tensor, quality: t
     log_scale = log_scale.clamp(-4.0, 6.0)
     nll = ((keypoints - safe).abs() / log_scale.exp() + log_scale).sum(-1)
     b, k, h, w = heatmaps.shape
-    xs = torch.arange(w, dtype=target.dtype) * stride + (stride - 1) / 2
-    ys = torch.arange(h, dtype=target.dtype) * stride + (stride - 1) / 2
+    xs = torch.arange(w, dtype=target.dtype, device=target.device) * stride + (stride - 1) / 2
+    ys = torch.arange(h, dtype=target.dtype, device=target.device) * stride + (stride - 1) / 2
     gauss = torch.exp(-((ys[None, None, :, None] - safe[..., 1, None, None]) ** 2 + (xs[None, None, None, :] - safe[..., 0, None, None]) ** 2) / (2 * stride**2))
     gauss = gauss / gauss.flatten(2).sum(-1).clamp(min=1e-12)[..., None, None]
     heat = -(gauss.flatten(2) * heatmaps.flatten(2).log_softmax(-1)).sum(-1)
@@ -71,7 +72,7 @@ def keypoint_loss(outputs, target: torch.Tensor, state: torch.Tensor, quality: t
 
 
 @torch.no_grad()
-def validate(net: KeypointNet, sampler: CropSampler, seed: int = 1, batch: int = 128) -> dict:
+def validate(net: KeypointNet, sampler: CropSampler, seed: int = 1, batch: int = 128, device: str = "cpu") -> dict:
     """Held-out errors in image pixels, with boxes and axes jittered as a detector's (fixed seed), no photometric noise."""
     net.eval()
     rng = np.random.default_rng(seed)
@@ -80,8 +81,8 @@ def validate(net: KeypointNet, sampler: CropSampler, seed: int = 1, batch: int =
     for start in range(0, len(sampler), batch):
         indices = range(start, min(start + batch, len(sampler)))
         samples = [sampler.sample(i, rng) for i in indices]
-        crops = torch.from_numpy(crops_blob(np.stack([s[0] for s in samples])))
-        keypoints, log_scale, _, quality_logit, _ = net(crops)
+        crops = torch.from_numpy(crops_blob(np.stack([s[0] for s in samples]))).to(device)
+        keypoints, log_scale, _, quality_logit, _ = (t.cpu() for t in net(crops))
         predicted.append(quality_logit.argmax(1).numpy())
         for j, i in enumerate(indices):
             _, target, state = samples[j]
@@ -126,14 +127,15 @@ def _crop_scale(sampler: CropSampler, i: int) -> float:
 
 
 def train_keypoint_net(train: Path, val: Path, run: Path, epochs: int = 30, batch: int = 64, lr: float = 3e-3, width: int = 16,
-                       seed: int = 0, minutes: float | None = None, init: Path | None = None, log=print) -> dict:
-    """Train (or continue, from ``run/last.pt``) and return the history; see the module docstring."""
+                       seed: int = 0, minutes: float | None = None, init: Path | None = None, device: str = "cpu", log=print) -> dict:
+    """Train (or continue, from ``run/last.pt``) on ``device`` (``cpu``, ``0`` or ``cuda:0``) and return the history; see the module docstring."""
+    device = f"cuda:{device}" if str(device).isdigit() else str(device)
     torch.manual_seed(seed)
     run.mkdir(parents=True, exist_ok=True)
     sampler, held_out = CropSampler(train), CropSampler(val, jitter=Jitter(box_sd=0.04, angle_sd_deg=4.0, angle_outlier_share=0.05))
-    net = KeypointNet(width)
+    net = KeypointNet(width).to(device)
     steps_per_epoch = max(len(sampler) // batch, 1)
-    weights = quality_weights(sampler)
+    weights = quality_weights(sampler).to(device)
     optimizer = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=lr, total_steps=epochs * steps_per_epoch, pct_start=0.1)
     state = {"epoch": 0, "history": [], "best": None}
@@ -154,7 +156,7 @@ def train_keypoint_net(train: Path, val: Path, run: Path, epochs: int = 30, batc
         start, totals = time.perf_counter(), {}
         order = rng.permutation(len(sampler))
         for step in range(steps_per_epoch):
-            crops, target, states, quality = batch_of(sampler, order[step * batch : (step + 1) * batch], rng)
+            crops, target, states, quality = (t.to(device) for t in batch_of(sampler, order[step * batch : (step + 1) * batch], rng))
             loss, parts = keypoint_loss(net(crops), target, states, quality, weights)
             optimizer.zero_grad()
             loss.backward()
@@ -168,7 +170,7 @@ def train_keypoint_net(train: Path, val: Path, run: Path, epochs: int = 30, batc
             if deadline and time.monotonic() > deadline:
                 break
         state["epoch"] += 1
-        record = {"epoch": state["epoch"], **totals, "train_seconds": round(time.perf_counter() - start, 1), **validate(net, held_out)}
+        record = {"epoch": state["epoch"], **totals, "train_seconds": round(time.perf_counter() - start, 1), **validate(net, held_out, device=device)}
         state["history"].append(record)
         log("keypoints: " + json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items()}))
         checkpoint = {"model": net.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "state": state, "width": width}
@@ -184,8 +186,19 @@ def train_keypoint_net(train: Path, val: Path, run: Path, epochs: int = 30, batc
     return state
 
 
-def export_keypoint_onnx(checkpoint: Path, out: Path, training: dict | None = None) -> Path:
-    """The ONNX model of a checkpoint, with the crop geometry in its metadata."""
+def box_margins_of(datasets: list[Path], minimum: int = 20) -> dict | None:
+    """:func:`fishnb.detect.topdown.fit_box_margins` on the ``high`` fish of labelled datasets whose five keypoints are all
+    visible; None with fewer than ``minimum`` such fish (the model then keeps the detector's boxes)."""
+    high = QUALITY_CLASSES.index("high")
+    fish = [(item.keypoints_px[i], item.boxes_px[i]) for folder in datasets for item in read_dataset(folder)
+            for i in range(len(item)) if item.quality[i] == high and (item.visibility[i] == 2).all()]
+    if len(fish) < minimum:
+        return None
+    return fit_box_margins(np.stack([k for k, _ in fish]), np.stack([b for _, b in fish]))
+
+
+def export_keypoint_onnx(checkpoint: Path, out: Path, training: dict | None = None, box_margins: dict | None = None) -> Path:
+    """The ONNX model of a checkpoint, with the crop geometry (and the boxes' margins around the keypoints) in its metadata."""
     import onnx
 
     saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
@@ -203,6 +216,8 @@ def export_keypoint_onnx(checkpoint: Path, out: Path, training: dict | None = No
                           dynamic_axes={"crops": {0: "batch"}, **{name: {0: "batch"} for name in OUTPUTS}})
     model = onnx.load(str(out))
     settings = {"keypoints": list(KEYPOINTS), "crop_size": [width, height], "margin": MARGIN, "training": training or {}}
+    if box_margins is not None:
+        settings["box_margins"] = box_margins
     model.metadata_props.add(key=METADATA_TOPDOWN, value=json.dumps(settings))
     onnx.save(model, str(out))
     return out

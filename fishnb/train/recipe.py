@@ -110,10 +110,12 @@ def run_recipe(args, log=print) -> dict:
         stage1_weights, seconds = train_stage1(
             crops_yaml, run, args.scale, crop, args.epochs, args.batch, args.device, args.workers, args.seed, args.resume, init, **extra
         )
+        if args.resume:  # the time of the runs it continues counts too
+            seconds += summary.get("stage1", {}).get("seconds", 0.0)
         summary["stage1"] = {"model": str(init) if init else f"yolo11{args.scale}-pose.yaml", "imgsz": crop, "epochs": args.epochs, "batch": args.batch,
                              "settings": extra, "seconds": round(seconds, 1), "final_validation_on_crops": _stage1_metrics(run)}
         if init is not None:
-            summary["stage1"]["init_run"] = {"model": args.init} if args.init.lower().endswith(".onnx") else _init_run(init)
+            summary["stage1"]["init_run"] = _init_export(Path(args.init)) if args.init.lower().endswith(".onnx") else _init_run(init)
         _save(summary, run)
     quality_weights = run / "stage2" / "quality_head.pt"
     if "stage2" in stages:
@@ -137,7 +139,9 @@ def run_recipe(args, log=print) -> dict:
     if "evaluate" in stages and args.eval:
         from fishnb.train.evaluate import head_tail_failures
 
-        summary["evaluation"] = _evaluate(model_path, keypoint_path if keypoint_path.is_file() else None, [dataset_folder(p) for p in args.eval], log)
+        # a run that trained no detector of its own (--init MODEL.onnx --stages keypoints evaluate) evaluates that one
+        detector = Path(args.init) if not model_path.is_file() and args.init and args.init.lower().endswith(".onnx") else model_path
+        summary["evaluation"] = _evaluate(detector, keypoint_path if keypoint_path.is_file() else None, [dataset_folder(p) for p in args.eval], log)
         summary["head_tail_failures"] = head_tail_failures(summary["evaluation"])
         _save(summary, run)
         _learning_curves(run, summary)
@@ -155,7 +159,7 @@ class TrainingCheckFailed(RuntimeError):
 def _keypoint_stage(args, train_sets: list[Path], run: Path, out: Path, log) -> dict:
     """Cut the patches (once per set of datasets), train the keypoint network (resuming), export its best epoch."""
     from fishnb.train.keypoint_data import extract_patches
-    from fishnb.train.keypoint_stage import export_keypoint_onnx, train_keypoint_net
+    from fishnb.train.keypoint_stage import box_margins_of, export_keypoint_onnx, train_keypoint_net
 
     start = time.perf_counter()
     folder = run / "keypoints"
@@ -169,10 +173,12 @@ def _keypoint_stage(args, train_sets: list[Path], run: Path, out: Path, log) -> 
             shutil.rmtree(patches, ignore_errors=True)
             extract_patches(datasets, patches, log=log)
     state = train_keypoint_net(folder / "patches-train", folder / "patches-val", folder, args.kp_epochs, args.kp_batch, args.kp_lr, args.kp_width,
-                               args.seed, args.kp_minutes, log=log)
-    export_keypoint_onnx(folder / "best.pt", out, {"command": summary_command(args), "best_epoch": state["best"]["epoch"]})
+                               args.seed, args.kp_minutes, device=args.device, log=log)
+    box_margins = box_margins_of(sets["train"])
+    export_keypoint_onnx(folder / "best.pt", out, {"command": summary_command(args), "best_epoch": state["best"]["epoch"]}, box_margins)
     return {"datasets": {k: [str(d) for d in v] for k, v in sets.items()}, "fish": json.loads((folder / "patches-train" / "patches.json").read_text())["fish"],
-            "epochs": state["epoch"], "best": state["best"], "history": state["history"], "seconds": round(time.perf_counter() - start, 1)}
+            "epochs": state["epoch"], "best": state["best"], "history": state["history"], "box_margins": box_margins,
+            "seconds": round(time.perf_counter() - start, 1)}
 
 
 def summary_command(args) -> str:
@@ -209,6 +215,19 @@ def _stage1_init(args, train_sets: list[Path], run: Path) -> Path | None:
     boxes = fit_batch([item.size for item in items], (args.imgsz, args.imgsz), 32)
     stage1, _ = checkpoints_from_onnx(init, run / "init", list(to_blob([b.apply(im) for b, im in zip(boxes, images)])))
     return stage1
+
+
+def _init_export(model: Path) -> dict:
+    """What made an exported detector, from the training record in its metadata (empty for a model without one)."""
+    import onnxruntime as ort
+
+    from fishnb.train.export import METADATA_TRAINING
+
+    meta = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"]).get_modelmeta().custom_metadata_map
+    training = json.loads(meta.get(METADATA_TRAINING, "{}"))
+    stage1 = training.get("stage1") or {}
+    return {"model": str(model), "command": training.get("command"), "epochs": stage1.get("epochs"), "seconds": stage1.get("seconds"),
+            "earlier_epochs": (stage1.get("init_run") or {}).get("epochs")}
 
 
 def _init_run(init: Path) -> dict | None:

@@ -50,7 +50,11 @@ def summary_markdown(summary: dict) -> str:
         s = summary["stage1"]
         out.append(f"- stage 1: {s['model']}, {s['epochs']} epochs at {s['imgsz']} px, batch {s['batch']}, {s['seconds'] / 3600:.2f} h")
         init = s.get("init_run")
-        if init:
+        if init and "train_datasets" not in init:  # an exported detector (--init MODEL.onnx)
+            earlier = f", after {init['earlier_epochs']} epochs of an earlier run" if init.get("earlier_epochs") else ""
+            made = f", made by {init['epochs']} epochs{earlier}: `{init['command']}`" if init.get("command") else ""
+            out.append(f"  - continued from the exported detector `{init['model']}`{made}")
+        elif init:
             out.append(f"  - started from an earlier run ({init['model']}, {init['epochs']} epochs, {init['seconds'] / 3600:.2f} h, "
                        f"{sum(d['images'] for d in init['train_datasets'] or [])} training images): `{init['command']}`")
     if "stage2" in summary:
