@@ -88,7 +88,8 @@ class LengthVariance(NamedTuple):
 
     @property
     def sd_mm(self) -> Float[Array, "*batch"]:
-        return jnp.sqrt(self.keypoints_mm2 + self.rig_mm2)
+        # ** keeps numpy parts numpy: an eager jnp call compiles once per array size
+        return (self.keypoints_mm2 + self.rig_mm2) ** 0.5
 
 
 def length_direction(a: PointJacobians, b: PointJacobians) -> Float[Array, "n 3"]:

@@ -105,7 +105,8 @@ def fish_uncertainty(rig, uv_left: np.ndarray, uv_right: np.ndarray, sd_left_px:
     m = len(uv_left)
     size = padded_size(m, 128)
     left, right = (pad_rows(np.nan_to_num(np.asarray(uv, float)), size) for uv in (uv_left, uv_right))
-    variances = pad_rows(np.asarray(propagation.pixel_variances(np.asarray(sd_left_px, float), np.asarray(sd_right_px, float))), size)
+    # padded before any array operation: an eager jnp call on a new shape compiles (~0.1 s a shape)
+    variances = propagation.pixel_variances(*(pad_rows(np.asarray(sd, float), size, fill=1.0) for sd in (sd_left_px, sd_right_px)))
     cov_theta = rig_covariance(rig)
     if cov_theta is None:
         result = _exact_rig(rig, left, right, variances)
@@ -126,7 +127,7 @@ def uncertainty_columns(fish: FishUncertainty, sd_left_px: np.ndarray, sd_right_
     roots of the diagonal of the keypoint's covariance.
     """
     columns = {
-        "length_sd_mm": np.asarray(fish.length.sd_mm),
+        "length_sd_mm": fish.length.sd_mm,
         "length_sd_keypoints_mm": np.sqrt(fish.length.keypoints_mm2),
         "length_sd_rig_mm": np.sqrt(fish.length.rig_mm2),
     }
