@@ -113,7 +113,8 @@ def test_refined_detections_map_the_network_output_back_to_image_pixels():
     assert refined.keypoints_px[0, 0, 0] < refined.keypoints_px[0, 4, 0]
     np.testing.assert_array_equal(refined.boxes_px, boxes)  # a model without box margins keeps the detector's box
     margins = {"x1": [0.0, 0.0, 7.0], "y1": [0.0, 0.0, 3.0], "x2": [0.0, 0.0, 5.0], "y2": [0.0, 0.0, 2000.0]}
-    drawn, = refine_detections(KeypointModel(_Session(points), None, "crops", CROP_SIZE, 1.25, margins), [image], [detections])
+    drawn, = refine_detections(KeypointModel(_Session(points), None, "crops", CROP_SIZE, 1.25, margins, sd_scale=1.5), [image], [detections])
+    np.testing.assert_allclose(drawn.keypoint_sd_px, 1.5 * refined.keypoint_sd_px)  # standard deviations calibrated on held-out errors
     low, high = drawn.keypoints_px[0].min(0), drawn.keypoints_px[0].max(0)
     np.testing.assert_allclose(drawn.boxes_px[0], [low[0] - 7.0, low[1] - 3.0, high[0] + 5.0, 800.0])  # clipped to the image
 

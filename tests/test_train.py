@@ -156,7 +156,9 @@ def test_smoke_run_keypoint_stage_runs_in_fishnb_detect(smoke_run):
 
     run, train, _ = smoke_run
     keypoints = load_keypoint_model(run / "keypoints.onnx")
-    assert keypoints.box_margins == json.loads((run / "summary.json").read_text())["keypoints"]["box_margins"]  # fitted, or None for too few fish
+    stage = json.loads((run / "summary.json").read_text())["keypoints"]
+    assert keypoints.box_margins == stage["box_margins"]  # fitted, or None for too few fish
+    assert keypoints.sd_scale == pytest.approx(stage["best"]["error_over_sd_rms"])
     table = detect(load_detector(run / "model.onnx"), sorted((train / "images" / "left").glob("*.png"))[:2], conf=0.0001, max_det=5,
                    keypoint_model=keypoints)
     # the toy detector's boxes pile up on the same fish, so Kp's one-fish-one-row rule keeps 1 to 5 of each image's 5 boxes

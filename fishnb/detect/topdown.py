@@ -58,6 +58,7 @@ class KeypointModel:
     crop_size: tuple[int, int]
     margin: float
     box_margins: dict | None = None  # see :func:`keypoint_boxes`; None: the detector's boxes stay
+    sd_scale: float = 1.0  # the network's standard deviations times this match its held-out errors
 
 
 def load_keypoint_model(path: str | Path | None = None, providers: list[str] | None = None, threads: int | None = None) -> KeypointModel:
@@ -82,7 +83,10 @@ def load_keypoint_model(path: str | Path | None = None, providers: list[str] | N
     if box_margins is not None and not (isinstance(box_margins, dict) and set(box_margins) == set(BOX_EDGES)
                                         and all(np.shape(v) == (3,) and np.isfinite(v).all() for v in box_margins.values())):
         raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has no valid 'box_margins' (three numbers per edge of {', '.join(BOX_EDGES)})")
-    return KeypointModel(session, path, session.get_inputs()[0].name, crop_size, margin, box_margins)
+    sd_scale = settings.get("sd_scale", 1.0)
+    if not (isinstance(sd_scale, (int, float)) and np.isfinite(sd_scale) and sd_scale > 0):
+        raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has an invalid 'sd_scale' ({sd_scale!r}; a positive number)")
+    return KeypointModel(session, path, session.get_inputs()[0].name, crop_size, margin, box_margins, float(sd_scale))
 
 
 def axis_angles(boxes_px: np.ndarray, keypoints_px: np.ndarray, min_spread: float = MIN_SPREAD) -> np.ndarray:
@@ -210,9 +214,11 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
 
     Each detection's keypoints become the network's, its ``keypoint_conf`` the
     visibility probability, ``keypoint_sd_px`` the standard deviation
-    ``s sqrt(b_x^2 + b_y^2)`` per keypoint (Laplace scales ``b`` in crop
+    ``k s sqrt(b_x^2 + b_y^2)`` per keypoint (Laplace scales ``b`` in crop
     pixels, ``s`` image pixels per crop pixel: the per-axis standard
-    deviation of an isotropic error of the same mean square), and its
+    deviation of an isotropic error of the same mean square; ``k`` the
+    model's ``sd_scale``, the RMS of error over predicted standard deviation
+    on the held-out fish of its best epoch), and its
     ``quality_prob`` the network's, judged at full resolution; where all five
     keypoints are likely visible and the model carries ``box_margins``, the
     box is drawn around the keypoints (:func:`keypoint_boxes`: the detector's
@@ -245,7 +251,7 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
             boxes_px=boxes,
             keypoints_px=keypoints,
             keypoint_conf=visible,
-            keypoint_sd_px=scale * np.sqrt(np.exp(2 * output.log_scale[part]).sum(axis=-1)),
+            keypoint_sd_px=model.sd_scale * scale * np.sqrt(np.exp(2 * output.log_scale[part]).sum(axis=-1)),
             quality_prob=quality / quality.sum(axis=1, keepdims=True),
         ))
         start = part.stop

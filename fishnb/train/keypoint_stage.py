@@ -197,8 +197,9 @@ def box_margins_of(datasets: list[Path], minimum: int = 20) -> dict | None:
     return fit_box_margins(np.stack([k for k, _ in fish]), np.stack([b for _, b in fish]))
 
 
-def export_keypoint_onnx(checkpoint: Path, out: Path, training: dict | None = None, box_margins: dict | None = None) -> Path:
-    """The ONNX model of a checkpoint, with the crop geometry (and the boxes' margins around the keypoints) in its metadata."""
+def export_keypoint_onnx(checkpoint: Path, out: Path, training: dict | None = None, box_margins: dict | None = None, sd_scale: float = 1.0) -> Path:
+    """The ONNX model of a checkpoint, with the crop geometry, the boxes' margins around the keypoints and the
+    factor that makes its standard deviations match held-out errors (``sd_scale``) in its metadata."""
     import onnx
 
     saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
@@ -218,6 +219,7 @@ def export_keypoint_onnx(checkpoint: Path, out: Path, training: dict | None = No
     settings = {"keypoints": list(KEYPOINTS), "crop_size": [width, height], "margin": MARGIN, "training": training or {}}
     if box_margins is not None:
         settings["box_margins"] = box_margins
+    settings["sd_scale"] = float(sd_scale) if np.isfinite(sd_scale) and sd_scale > 0 else 1.0  # no held-out errors: the network's own
     model.metadata_props.add(key=METADATA_TOPDOWN, value=json.dumps(settings))
     onnx.save(model, str(out))
     return out

@@ -175,7 +175,8 @@ def _keypoint_stage(args, train_sets: list[Path], run: Path, out: Path, log) -> 
     state = train_keypoint_net(folder / "patches-train", folder / "patches-val", folder, args.kp_epochs, args.kp_batch, args.kp_lr, args.kp_width,
                                args.seed, args.kp_minutes, device=args.device, log=log)
     box_margins = box_margins_of(sets["train"])
-    export_keypoint_onnx(folder / "best.pt", out, {"command": summary_command(args), "best_epoch": state["best"]["epoch"]}, box_margins)
+    export_keypoint_onnx(folder / "best.pt", out, {"command": summary_command(args), "best_epoch": state["best"]["epoch"]}, box_margins,
+                         state["best"]["error_over_sd_rms"])
     return {"datasets": {k: [str(d) for d in v] for k, v in sets.items()}, "fish": json.loads((folder / "patches-train" / "patches.json").read_text())["fish"],
             "epochs": state["epoch"], "best": state["best"], "history": state["history"], "box_margins": box_margins,
             "seconds": round(time.perf_counter() - start, 1)}
