@@ -220,11 +220,10 @@ def _stage1_init(args, train_sets: list[Path], run: Path) -> Path | None:
 
 def _init_export(model: Path) -> dict:
     """What made an exported detector, from the training record in its metadata (empty for a model without one)."""
-    import onnxruntime as ort
-
+    from fishnb.detect.model import open_session
     from fishnb.train.export import METADATA_TRAINING
 
-    meta = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"]).get_modelmeta().custom_metadata_map
+    meta = open_session(model, ["CPUExecutionProvider"]).get_modelmeta().custom_metadata_map
     training = json.loads(meta.get(METADATA_TRAINING, "{}"))
     stage1 = training.get("stage1") or {}
     return {"model": str(model), "command": training.get("command"), "epochs": stage1.get("epochs"), "seconds": stage1.get("seconds"),
