@@ -1,5 +1,6 @@
-"""Stereo pipeline speed on the embedded sample: refinement vs its naive reference, pairs per second end to end,
-and the share of the time that the standard errors of the lengths take."""
+"""Stereo pipeline speed on the embedded sample: refinement vs its naive reference, pairs per second end to end
+(pipelined, against the same pairs in order), the share of a pair's time spent outside the two networks, and
+the share that the standard errors of the lengths take."""
 
 import time
 from dataclasses import replace
@@ -64,45 +65,62 @@ def calibrated(rig):
     return rig.with_extra(calibration={"uncertainty": {"names": list(PARAMETER_NAMES), "covariance": np.diag(CALIBRATION_SD**2).tolist()}})
 
 
-def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = True) -> dict:
-    """Pairs per second with the shipped models, after one warm-up pair (compilation excluded), with a calibrated rig.
+def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = True, quick: bool = False, chunk: int = 11) -> dict:
+    """Pairs per second with the shipped models, pipelined (the default) and in order, with a calibrated rig.
 
-    The non-network share counts everything but the two networks' onnxruntime calls
-    (the detector's and, with [Kp], the keypoint stage's); the uncertainty share
-    is the ``uncertainty`` stage (standard errors of every length and 3D keypoint)
-    over the whole time.
+    After one warm-up pair per folder (compilation excluded), chunks of
+    ``chunk`` pairs run first in order (``prefetch=0``: the baseline), then
+    pipelined, so that a busy moment of a shared machine hits both alike.
+    In order nothing runs beside the networks, so their time there is what
+    the two networks alone cost (the detector's and, with [Kp], the keypoint
+    stage's onnxruntime calls); the non-network share is one minus that over
+    the wall time, i.e. what a pair costs beyond its networks.  The split per
+    stage is that of the run in order (stages of the pipelined run overlap).
+    The uncertainty share is the ``uncertainty`` stage (standard errors of
+    every length and 3D keypoint) over the time in order.
     """
     detector = OnnxDetector(keypoint_model=None if keypoint_stage else False)
     config = replace(PipelineConfig().with_components(components), keypoint_stage=keypoint_stage)
-    timer, n_pairs, wall = StageTimer(), 0, 0.0
+    modes = {"sequential": 0, "pipelined": 2}
+    timers, wall, n_pairs = {mode: StageTimer() for mode in modes}, dict.fromkeys(modes, 0.0), 0
     for folder in folders:
         rig = calibrated(load_rig(folder / "rig.json"))
-        pairs = find_pairs(folder)
+        pairs = find_pairs(folder)[: 4 if quick else None]
         measure_pairs(rig, pairs[:1], detector, config=config, progress=False)
-        start = time.perf_counter()
-        measure_pairs(rig, pairs, detector, config=config, timer=timer, progress=False)
-        wall += time.perf_counter() - start
+        for start in range(0, len(pairs), chunk):
+            for mode, prefetch in modes.items():
+                begin = time.perf_counter()
+                measure_pairs(rig, pairs[start : start + chunk], detector, config=config, timer=timers[mode], progress=False, prefetch=prefetch)
+                wall[mode] += time.perf_counter() - begin
         n_pairs += len(pairs)
-    network = sum(timer.seconds.get(stage, 0.0) for stage in NETWORK_STAGES)
+    in_order = timers["sequential"]
+    network = sum(in_order.seconds.get(stage, 0.0) for stage in NETWORK_STAGES)
     key = config.components.replace(",", "_")
-    results = {f"pipeline_{key}_pairs_per_s": n_pairs / wall, f"pipeline_{key}_non_network_share": 1.0 - network / wall,
-               f"pipeline_{key}_uncertainty_share": timer.seconds.get("uncertainty", 0.0) / wall}
-    results.update({f"pipeline_{key}_{name.replace(' ', '_')}_s_per_pair": s / n_pairs for name, s in timer.seconds.items()})
-    if keypoint_stage and timer.calls.get("keypoints network"):
-        fish = timer.calls.get("keypoints fish", 0)
+    results = {
+        f"pipeline_{key}_pairs_per_s": n_pairs / wall["pipelined"],
+        f"pipeline_{key}_sequential_pairs_per_s": n_pairs / wall["sequential"],
+        f"pipeline_{key}_non_network_share": 1.0 - network / wall["pipelined"],
+        f"pipeline_{key}_sequential_non_network_share": 1.0 - network / wall["sequential"],
+        f"pipeline_{key}_uncertainty_share": in_order.seconds.get("uncertainty", 0.0) / wall["sequential"],
+        f"pipeline_{key}_networks_s_per_pair": network / n_pairs,
+    }
+    results.update({f"pipeline_{key}_{name.replace(' ', '_')}_s_per_pair": s / n_pairs for name, s in in_order.seconds.items() if name != "keypoints fish"})
+    if keypoint_stage and in_order.calls.get("keypoints network"):
+        fish = in_order.calls.get("keypoints fish", 0)
         results["keypoints_fish_per_pair"] = fish / n_pairs
-        results["keypoints_ms_per_fish"] = 1e3 * (timer.seconds["keypoints crop"] + timer.seconds["keypoints network"]) / max(fish, 1)
+        results["keypoints_ms_per_fish"] = 1e3 * (in_order.seconds["keypoints crop"] + in_order.seconds["keypoints network"]) / max(fish, 1)
     return results
 
 
 def run(quick: bool = False) -> dict:
     folders = sample_datasets()
     results = refinement_speedup(folders[0], n_fish=4 if quick else 20)
-    default = pipeline_speed(folders, "Qu,Di")
-    without = pipeline_speed(folders, "Qu,Di", keypoint_stage=False)
+    default = pipeline_speed(folders, "Qu,Di", quick=quick)
+    without = pipeline_speed(folders, "Qu,Di", keypoint_stage=False, quick=quick)
     results.update(default)
     results.update(without)
     results["pipeline_pairs_per_s"] = default["pipeline_Kp_Qu_Di_pairs_per_s"]
+    results["pipeline_sequential_pairs_per_s"] = default["pipeline_Kp_Qu_Di_sequential_pairs_per_s"]
     results["pipeline_non_network_share"] = default["pipeline_Kp_Qu_Di_non_network_share"]
     results["uncertainty_share_of_measure"] = default["pipeline_Kp_Qu_Di_uncertainty_share"]
     results["pipeline_pairs_per_s_without_kp"] = without["pipeline_Qu_Di_pairs_per_s"]

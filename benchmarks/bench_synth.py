@@ -7,7 +7,7 @@ cancel out; ``synth_pairs_per_s_1worker`` the same in one process (image
 encoding on a background thread), ``synth_pairs_per_s_jpg`` with JPEG files.
 ``synth_cold_start_s`` is one pair from a cold start of this process.  The
 baseline measured in the same run is the cost of only encoding and writing
-two PNG images (``synth_png_write_s_per_pair``).
+two PNG images as ``fishnb synth`` does (``synth_png_write_s_per_pair``).
 """
 
 import tempfile
@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fishnb.synth.dataset import SynthOptions, synthesize, texture_bank
+from fishnb.synth.dataset import SynthOptions, image_params, synthesize, texture_bank
 from fishnb.synth.rig import SENSOR_SIZE
 
 
@@ -45,7 +45,7 @@ def run(quick: bool = False) -> dict:
         texture_bank(1, SENSOR_SIZE[0]).fill()
         results["synth_pairs_per_s_1worker"] = round(_steady_rate(out, pairs, "png", 1), 3)
         results["synth_pairs_per_s_jpg"] = round(_steady_rate(out, pairs, "jpg", 2), 3)
-        params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+        params = image_params(SynthOptions())
         start = time.perf_counter()
         for i in range(2 * pairs):
             cv2.imwrite(str(Path(folder) / f"baseline{i % 2}.png"), image, params)

@@ -27,8 +27,9 @@ from fishnb.validate import iso_date, iso_timestamp, number
 PROBABILITY = number(0, 1, low_open=True)
 SEED = number(0, 2**32 - 1, integer=True)
 PIXELS = number(0, 100)
+DETECT_FORMATS = ("table", "coco", "yolo", "viame")
 # Options that do not change what a command writes: they stay out of its outputs' records.
-_NOT_SETTINGS = frozenset({"command", "run", "out", "viame", "timings", "timings_json", "overwrite", "no_resume", "no_progress", "workers"})
+_NOT_SETTINGS = frozenset({"command", "argv", "run", "out", "viame", "timings", "timings_json", "overwrite", "no_resume", "no_progress", "workers"})
 
 
 class _Parser(argparse.ArgumentParser):
@@ -150,8 +151,13 @@ def _add_detect(sub, common):
         description="Run the YOLO11-pose + quality-head ONNX model on images and write one row per detection.",
     )
     p.add_argument("images", nargs="+", type=Path, help="image files; give a pair's left and right image next to each other")
-    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx)")
-    p.add_argument("--out", required=True, type=Path, help="output CSV (or .parquet), one row per detection")
+    p.add_argument("--model", type=Path, default=None, help="ONNX detector, or a model folder from fishnb train (with its keypoint stage); default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx")
+    p.add_argument("--out", required=True, type=Path, help="output: a CSV (or .parquet) with one row per detection, or what --format names")
+    p.add_argument("--format", choices=DETECT_FORMATS, default="table",
+                   help="table: one row per detection (default); pre-labels to correct in an annotation tool and train on again "
+                        "(fishnb train): coco (--out FILE.json, for CVAT's COCO Keypoints import or Label Studio), "
+                        "yolo (--out DIR: dataset.yaml, images/, labels/; CVAT's Ultralytics YOLO Pose import), "
+                        "viame (--out FILE.csv, for DIVE; head and tail only)")
     p.add_argument("--conf", type=PROBABILITY, default=0.25, help="minimum detection score, in (0, 1] (default %(default)s)")
     p.add_argument("--iou", type=PROBABILITY, default=0.7, help="NMS IoU threshold, in (0, 1] (default %(default)s)")
     p.add_argument("--batch", type=number(1, 256, integer=True), default=2, help="images per network call (default %(default)s: one stereo pair)")
@@ -165,17 +171,29 @@ def _run_detect(args, timer: StageTimer) -> int:
     from fishnb.detect.topdown import load_keypoint_model
     from fishnb.output import write_table
 
-    with _claim(args, args.out):
+    with _claim(args, args.out, folder=args.format == "yolo"):
         with timer.stage("load model"):
             model = load_detector(args.model, allow_without_quality=args.without_quality)
             keypoint_model = load_keypoint_model(args.keypoint_model) if args.keypoint_model is not False else None
         table = detect(model, args.images, conf=args.conf, iou=args.iou, batch_size=args.batch, timer=timer, progress=len(args.images) > 4,
                        keypoint_model=keypoint_model)
         with timer.stage("write"):
-            write_table(table, args.out)
+            if args.format == "table":
+                write_table(table, args.out)
+            else:
+                _write_prelabels(table, args.images, args.format, args.out)
     mix = ", ".join(f"{quality} {n}" for quality, n in table["quality"].value_counts().items())
-    print(f"{len(table)} detections in {len(args.images)} images ({mix or 'none'}) -> {args.out}")
+    kind = "" if args.format == "table" else f" as {args.format} pre-labels"
+    print(f"{len(table)} detections in {len(args.images)} images ({mix or 'none'}) -> {args.out}{kind}")
     return 0
+
+
+def _write_prelabels(table, images: list[Path], kind: str, out: Path) -> None:
+    """Detections as an annotation file (:mod:`fishnb.formats.annotations`) that a tool imports for correction."""
+    from fishnb.formats import detections_as_images, write_coco, write_viame_detections, write_yolo
+
+    labelled = detections_as_images(table, images)
+    {"coco": write_coco, "yolo": write_yolo, "viame": write_viame_detections}[kind](labelled, out)
 
 
 def _add_calibrate(sub, common):
@@ -251,7 +269,8 @@ def _add_synth(sub, common):
         "quality labels, 3D truth and growth over dated sessions; layout in data/README.md.",
     )
     p.add_argument("--out", required=True, type=Path, help="dataset folder to write")
-    p.add_argument("--scene", default="noBG", help="noBG (plants, gravel, busy back wall) or wBG (white paper on the back wall)")
+    p.add_argument("--scene", default="noBG", help="noBG (plants, gravel, busy back wall), wBG (white paper on the back wall), plain (flat walls, ideal camera) "
+                   "or murky (turbid green water, a soft lens: a tank the shipped models have not seen)")
     p.add_argument("--pairs", type=number(1, 100_000, integer=True), default=4, help="stereo pairs in all (default %(default)s)")
     p.add_argument("--seed", type=SEED, default=0, help="random seed; the same seed gives the same dataset (default %(default)s)")
     p.add_argument("--sessions", type=number(1, 1000, integer=True), default=1, help="dated recording sessions the pairs are split over (default %(default)s)")
@@ -371,7 +390,7 @@ def _run_growth(args, timer: StageTimer) -> int:
 
 def _add_detector_options(p):
     source = p.add_mutually_exclusive_group()
-    source.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx)")
+    source.add_argument("--model", type=Path, default=None, help="ONNX detector, or a model folder from fishnb train (with its keypoint stage); default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx")
     source.add_argument("--oracle-noise-px", type=PIXELS, metavar="SIGMA", default=None,
                         help="instead of the network, ground-truth keypoints (truth.csv) with Gaussian noise of SIGMA px")
     _add_keypoint_model_option(p)
@@ -517,7 +536,7 @@ def _add_demo(sub, common):
         "Qu/Te/Di combinations on both sample scenes, against the ground truth; growth over the sample's sessions.",
     )
     p.add_argument("--out", type=Path, default=Path("fishnb-demo"), help="output folder (default %(default)s)")
-    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped one)")
+    p.add_argument("--model", type=Path, default=None, help="ONNX detector or a model folder from fishnb train (default: the shipped one)")
     _add_keypoint_model_option(p)
     p.set_defaults(run=_run_demo)
 
@@ -557,7 +576,108 @@ def _growth_headline(results: dict) -> str:
     return f"growth ({span}): no curve fitted: {reason}"
 
 
-_COMMANDS = [_add_demo, _add_lengths, _add_detect, _add_calibrate, _add_synth, _add_measure, _add_ablate, _add_growth]
+TRAIN_DESCRIPTION = """Fine-tune fishnb's detector and its keypoint stage on your own labelled fish, on a CPU in minutes.
+
+The loop:
+  1. label a few hundred images in a tool you know: CVAT (export "COCO Keypoints 1.0"
+     or "Ultralytics YOLO Pose"), Label Studio (through a COCO keypoints converter),
+     DeepLabCut (labeled-data/*/CollectedData_*.csv); keypoints named mouth, eye,
+     dorsal_fin, ventral_fin, caudal_fin, or mapped with --keypoint-map;
+  2. fishnb train ANNOTATIONS --out run1            (from the shipped models)
+  3. pre-label new images with it:
+     fishnb detect --model run1/model new/*.jpg --format coco --out new/prelabels.json
+  4. correct the pre-labels in the tool (fix, add, delete; much faster than labelling)
+  5. train again on everything, from the model you made:
+     fishnb train ANNOTATIONS new/corrected.json --out run2 --init run1/model
+
+Annotations are recognised by content: a COCO keypoints JSON, a YOLO-pose folder
+(dataset.yaml, images/, labels/), a DeepLabCut CollectedData CSV or a fishnb dataset
+folder. Keypoints a file lacks are missing, not zero; a quality class per fish
+(COCO attribute "quality": low, medium, high; YOLO: fishnb's .quality sidecars) is
+optional: without it the quality stage is skipped. Images of any size, grey or colour,
+and images without fish are fine.
+
+--minutes is the wall-clock budget of the training (the held-out evaluation comes on
+top): a share for the detector, the rest for the keypoint stage; each keeps its best
+checkpoint on held-out images (--val, or a share of the image files). The summary
+gives the held-out box recall, the median keypoint error per keypoint, the head-tail
+order and the learning curves; its last line names the model folder, which
+fishnb detect --model, fishnb measure --model and the notebooks accept.
+Needs the training extra: pip install -r fishnb/train/requirements.txt"""
+
+
+def _keypoint_map(text: str) -> dict:
+    from fishnb.formats import parse_keypoint_map
+
+    try:
+        return parse_keypoint_map(text)
+    except FishnbInputError as err:
+        raise argparse.ArgumentTypeError(str(err).removeprefix("--keypoint-map: ")) from None
+
+
+def _add_train(sub, common):
+    p = sub.add_parser("train", parents=[common], help="fine-tune the detector and keypoint stage on your own annotations (training extra)",
+                       description=TRAIN_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("annotations", nargs="+", type=Path, metavar="ANNOTATIONS",
+                   help="COCO keypoints JSON, YOLO-pose folder, DeepLabCut CollectedData CSV or fishnb dataset folder")
+    p.add_argument("--out", required=True, type=Path, help="run folder; the model goes to OUT/model")
+    p.add_argument("--val", nargs="+", type=Path, metavar="ANNOTATIONS", help="held-out annotations (default: --val-share of the training image files)")
+    p.add_argument("--val-share", type=number(0, 0.9, low_open=True), default=0.2, help="share of the image files held out without --val (default %(default)s)")
+    p.add_argument("--images", type=Path, metavar="DIR", help="folder that holds the images a COCO or DeepLabCut file names (default: found beside it)")
+    p.add_argument("--keypoint-map", type=_keypoint_map, default={}, metavar="FISHNB=THEIRS,...",
+                   help="keypoints named otherwise in your files, e.g. dorsal_fin=backfin,caudal_fin=tail")
+    p.add_argument("--minutes", type=number(0.5, 100_000), default=15.0, help="wall-clock training budget (default %(default)s)")
+    p.add_argument("--init", default="shipped", metavar="shipped|scratch|MODEL",
+                   help="start from the shipped models (default), from untrained ones (scratch), or from a model folder an earlier run wrote")
+    p.add_argument("--detector-share", type=number(0, 1, low_open=True), default=0.4, help="share of the budget for the detector (default %(default)s)")
+    p.add_argument("--imgsz", type=number(64, 4096, integer=True), default=1024, help="detector input size, as at inference (default %(default)s)")
+    p.add_argument("--crop", type=number(64, 4096, integer=True), default=640, help="detector training crops cut at that scale (default %(default)s)")
+    p.add_argument("--batch", type=number(1, 256, integer=True), default=8, help="detector batch (default %(default)s)")
+    p.add_argument("--kp-batch", type=number(1, 1024, integer=True), default=32, help="keypoint-stage batch (default %(default)s)")
+    p.add_argument("--seed", type=SEED, default=0, help="held-out split and training seed (default %(default)s)")
+    p.add_argument("--device", default="cpu", help="cpu, or 0 for the first CUDA GPU (default %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=_run_train)
+
+
+def _run_train(args, timer: StageTimer) -> int:
+    import importlib.util
+    import shlex
+
+    from fishnb.formats import read_annotations
+
+    missing = [name for name in ("torch", "ultralytics", "onnx") if importlib.util.find_spec(name) is None]
+    if missing:
+        raise FishnbInputError(f"training needs the training extra ({', '.join(missing)} missing): "
+                               "pip install -r fishnb/train/requirements.txt (from the fishnb repository's root)")
+    from fishnb.train.finetune import TrainSettings, starting_models, train_own
+    from fishnb.train.summary import own_summary_lines
+
+    starting_models(args.init)  # a wrong --init is refused before any work
+    with _claim(args, args.out, folder=True):
+        with timer.stage("import"):
+            train = [read_annotations(path, args.keypoint_map, args.images) for path in args.annotations]
+            val = [read_annotations(path, args.keypoint_map, args.images) for path in args.val or []]
+        for annotations in train + val:
+            print(annotations.describe())
+        settings = TrainSettings(minutes=args.minutes, init=args.init, val_share=args.val_share, detector_share=args.detector_share,
+                                 imgsz=args.imgsz, crop=args.crop, batch=args.batch, kp_batch=args.kp_batch, seed=args.seed, device=args.device)
+        with timer.stage("train"):
+            summary = train_own(train, args.out, settings, val or None, progress=not args.no_progress,
+                                command="fishnb " + shlex.join(args.argv))
+    print("\n".join(own_summary_lines(summary)))
+    model = summary["model"]
+    print(f"model: {model}  (fishnb detect --model {model} ...; fishnb measure --model {model} ...)")
+    return 0
+
+
+def _use_model_folder(args) -> None:
+    """``--model DIR`` (a model folder, ``fishnb train``'s ``OUT/model``) brings its keypoint stage, unless ``--keypoint-model`` names one."""
+    if getattr(args, "model", None) is not None and args.model.is_dir() and getattr(args, "keypoint_model", False) is None:
+        args.keypoint_model = args.model
+
+
+_COMMANDS = [_add_demo, _add_lengths, _add_detect, _add_calibrate, _add_synth, _add_measure, _add_ablate, _add_growth, _add_train]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -602,6 +722,8 @@ def main(argv=None) -> int:
     except SystemExit as stop:  # --help, --version, or an option argparse refused (one line printed)
         return stop.code if isinstance(stop.code, int) else 0
     compilation_cache.enable()
+    args.argv = list(sys.argv[1:] if argv is None else argv)
+    _use_model_folder(args)
     timer = StageTimer()
     try:
         with _terminate_as_interrupt(), _claim(args, args.timings_json) if args.timings_json else contextlib.nullcontext():

@@ -20,9 +20,17 @@ def cache_dir() -> Path | None:
     return Path(value) if value else Path.home() / ".cache" / "fishnb" / "jax"
 
 
-def enable() -> Path | None:
-    """Point JAX's persistent compilation cache at :func:`cache_dir` (no-op when it is off or unwritable)."""
-    path = cache_dir()
+def active() -> str | None:
+    """The folder JAX's persistent compilation cache is using in this process, None when it is not on."""
+    return jax.config.jax_compilation_cache_dir or None
+
+
+def enable(path: str | Path | None = None) -> Path | None:
+    """Point JAX's persistent compilation cache at ``path`` (default :func:`cache_dir`; no-op when it is off or unwritable).
+
+    Worker processes are given their parent's :func:`active` folder, so that they load what it compiled.
+    """
+    path = Path(path) if path is not None else cache_dir()
     if path is None:
         return None
     try:

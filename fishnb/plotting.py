@@ -96,11 +96,13 @@ def epipolar_curves(rig, uv_left, depth_range_mm=(20.0, 1000.0), ax=None, colour
     """Epipolar curves in the right image of left pixels, with the straight chords for comparison.
 
     Through glass the "line" bends; the inset numbers give the largest
-    distance (px) between each curve and its chord.
+    distance (px) between each curve and its chord.  Curves drawn into a
+    given ``ax`` leave its frame, limits, labels and layout to its owner.
     """
     curve = rig.epipolar_curve(np.asarray(uv_left, float), depth_range_mm=depth_range_mm)
     points, valid = np.asarray(curve.points_px), np.asarray(curve.valid)
-    if ax is None:
+    new_figure = ax is None
+    if new_figure:
         fig, ax = plt.subplots(figsize=(8, 8 * rig.right.size[1] / rig.right.size[0]))
     fig = ax.figure
     width, height = rig.right.size
@@ -117,14 +119,15 @@ def epipolar_curves(rig, uv_left, depth_range_mm=(20.0, 1000.0), ax=None, colour
         ax.plot(curve_px[:, 0], curve_px[:, 1], color=colour, lw=1.5)
         ax.plot(curve_px[[0, -1], 0], curve_px[[0, -1], 1], color=colour, lw=0.7, ls="--")
         ax.text(curve_px[-1, 0], curve_px[-1, 1], f" {sagitta:.1f} px", color=colour, fontsize=8)
-    ax.add_patch(plt.Rectangle((-0.5, -0.5), width, height, fill=False, ec="k"))
-    ax.set_xlim(-0.1 * width, 1.1 * width)
-    ax.set_ylim(1.1 * height, -0.1 * height)
-    ax.set_aspect("equal")
-    ax.set_xlabel("u right (px)")
-    ax.set_ylabel("v right (px)")
-    ax.set_title(f"Refractive epipolar curves ({depth_range_mm[0]:.0f}-{depth_range_mm[1]:.0f} mm behind the glass); dashed: chords")
-    fig.tight_layout()
+    if new_figure:
+        ax.add_patch(plt.Rectangle((-0.5, -0.5), width, height, fill=False, ec="k"))
+        ax.set_xlim(-0.1 * width, 1.1 * width)
+        ax.set_ylim(1.1 * height, -0.1 * height)
+        ax.set_aspect("equal")
+        ax.set_xlabel("u right (px)")
+        ax.set_ylabel("v right (px)")
+        ax.set_title(f"Refractive epipolar curves ({depth_range_mm[0]:.0f}-{depth_range_mm[1]:.0f} mm behind the glass); dashed: chords")
+        fig.tight_layout()
     return fig
 
 
@@ -440,9 +443,10 @@ def plot_quality_confusion(matrix, title: str = "normalised per predicted class"
     return fig
 
 
-def plot_learning_curves(detector=None, keypoints=None):
+def plot_learning_curves(detector=None, keypoints=None, group: str | None = None):
     """Held-out curves per epoch: the detector's recall and mAP50 on validation crops (ultralytics' ``results.csv``)
-    and the keypoint stage's median error of ``high`` fish and head-tail order (its ``history.json``)."""
+    and the keypoint stage's median error and head-tail order (its ``history.json``) of the fish of ``group``
+    (``high`` or ``all``; default: ``high`` where the history has them)."""
     panels = [p for p in (detector, keypoints) if p is not None]
     fig, axes = plt.subplots(1, max(len(panels), 1), figsize=(5.0 * max(len(panels), 1), 3.4), squeeze=False)
     axes = list(axes[0])
@@ -457,17 +461,41 @@ def plot_learning_curves(detector=None, keypoints=None):
         ax.legend(fontsize=8)
     if keypoints is not None:
         ax = axes.pop(0)
-        ax.plot(keypoints["epoch"], keypoints["median_error_px_high"], marker=".", color="tab:red", label="median error, high fish")
-        ax.set_xlabel("epoch")
+        # fish labelled high where there are any (the recipe's sets), else all (annotations without quality classes)
+        group = group or ("high" if "median_error_px_high" in keypoints and keypoints["median_error_px_high"].notna().any() else "all")
+        # a run with a time budget (fishnb train) has rounds of time, not passes: its axis is the training time
+        timed = "elapsed_seconds" in keypoints
+        x = keypoints["elapsed_seconds"] / 60 if timed else keypoints["epoch"]
+        ax.plot(x, keypoints[f"median_error_px_{group}"], marker=".", color="tab:red", label=f"median error, {group} fish")
+        ax.set_xlabel("training time (min)" if timed else "epoch")
         ax.set_ylabel("px (full resolution)")
         ax.set_yscale("log")
         twin = ax.twinx()
-        twin.plot(keypoints["epoch"], 100 * keypoints["head_tail_right_high"], marker=".", color="tab:green", label="head-tail right")
+        twin.plot(x, 100 * keypoints[f"head_tail_right_{group}"].astype(float), marker=".", color="tab:green", label="head-tail right")
         twin.set_ylabel("head-tail order right (%)")
         ax.set_title("keypoint stage, held-out fish", fontsize=9)
         ax.legend(handles=ax.get_lines() + twin.get_lines(), fontsize=8)
     fig.tight_layout()
     return fig
+
+def keypoint_error_bars(results: dict, ax=None):
+    """Median keypoint error per keypoint (px, full resolution) of several models on the same labelled images.
+
+    ``results``: ``{model name: metrics}`` of :func:`fishnb.train.evaluate.evaluate_detector` (its ``_all`` keys).
+    """
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+    width = 0.8 / max(len(results), 1)
+    for i, (name, metrics) in enumerate(results.items()):
+        errors = [metrics.get(f"keypoint_error_median_px_all_{k}") for k in KEYPOINTS]
+        ax.bar(np.arange(len(KEYPOINTS)) + (i - (len(results) - 1) / 2) * width, [np.nan if e is None else e for e in errors], width,
+               label=f"{name}: {metrics.get('recall50_all') or 0:.0%} of the fish found")
+    ax.set_xticks(np.arange(len(KEYPOINTS)), [k.replace("_", " ") for k in KEYPOINTS])
+    ax.set_ylabel("median error (px)")
+    ax.set_title("held-out fish found by each model", fontsize=9)
+    ax.legend(fontsize=8)
+    return ax.figure
+
 
 # ---------------------------------------------------------------- stereo
 
@@ -609,11 +637,15 @@ def refinement_before_after(image_left, image_right, uv_left, uv_before, uv_afte
     return fig
 
 
-def measured_vs_true(annotated, title: str = ""):
-    """Measured against true length of the kept fish, per scene, with RMSE and bad matches in the legend."""
+def measured_vs_true(annotated, title: str = "", ax=None):
+    """Measured against true length of the kept fish, per scene, with RMSE and bad matches in the legend.
+
+    Drawn into a given ``ax``, the figure's layout is left to its owner.
+    """
     from fishnb.evaluate import summary
 
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    new_figure = ax is None
+    fig, ax = plt.subplots(figsize=(5.5, 5)) if new_figure else (ax.figure, ax)
     for scene, rows in annotated.groupby("scene", sort=False):
         numbers = summary(rows)
         kept = rows[(rows["status"] == "measured") & rows["good_match"]]
@@ -623,7 +655,8 @@ def measured_vs_true(annotated, title: str = ""):
     ax.set_ylabel("measured length (mm)")
     ax.set_title(title)
     ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
+    if new_figure:
+        fig.tight_layout()
     return fig
 
 

@@ -1,6 +1,7 @@
 """Wall-clock timing of pipeline stages, so every run can say where its time went."""
 
 import contextlib
+import threading
 import time
 from pathlib import Path
 
@@ -9,12 +10,15 @@ class StageTimer:
     """Accumulates seconds and call counts per named stage.
 
     Use ``with timer.stage("detect"): ...``; stages may repeat (the time adds
-    up) and nest (each level is timed on its own).
+    up) and nest (each level is timed on its own).  Threads may share a
+    timer (the pipelined ``measure`` times its reader and measuring threads
+    in one): a stage's seconds are then the sum over the threads that ran it.
     """
 
     def __init__(self):
         self.seconds: dict[str, float] = {}
         self.calls: dict[str, int] = {}
+        self._lock = threading.Lock()
 
     @contextlib.contextmanager
     def stage(self, name: str):
@@ -25,8 +29,9 @@ class StageTimer:
             self.add(name, time.perf_counter() - start)
 
     def add(self, name: str, seconds: float, calls: int = 1) -> None:
-        self.seconds[name] = self.seconds.get(name, 0.0) + seconds
-        self.calls[name] = self.calls.get(name, 0) + calls
+        with self._lock:
+            self.seconds[name] = self.seconds.get(name, 0.0) + seconds
+            self.calls[name] = self.calls.get(name, 0) + calls
 
     def merge(self, other: "StageTimer") -> None:
         for name, seconds in other.seconds.items():

@@ -4,15 +4,48 @@ Each function returns a widget (a ``VBox`` of controls and an output area)
 whose figure is redrawn by a ``fishnb.plotting`` function when a control moves.
 """
 
+import io
 from dataclasses import replace
 
 import ipywidgets as widgets
 import matplotlib.pyplot as plt
 
 
+def _agg_canvas(figure):
+    """The figure's Agg canvas (the inline backend's already; any other backend's figure gets one)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    return figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else FigureCanvasAgg(figure)
+
+
+def canvas_png(canvas) -> bytes:
+    """What an Agg canvas drew last, as PNG (fast compression: the bytes travel once, to the page)."""
+    import numpy as np
+    from matplotlib.image import imsave
+
+    buffer = io.BytesIO()
+    imsave(buffer, np.asarray(canvas.buffer_rgba()), format="png", pil_kwargs={"compress_level": 1})
+    return buffer.getvalue()
+
+
+def figure_png(figure) -> bytes:
+    """The figure as PNG at its own resolution, drawn once.
+
+    The inline backend's ``bbox_inches="tight"`` draws every figure twice;
+    fishnb's figures are laid out tight already, so one draw shows the same.
+    """
+    canvas = _agg_canvas(figure)
+    canvas.draw()
+    return canvas_png(canvas)
+
+
 def interactive_figure(draw, controls: dict) -> widgets.VBox:
-    """Controls plus an output area that shows ``draw(**values)``'s figure, redrawn on every change."""
-    from IPython.display import display
+    """Controls plus an output area that shows ``draw(**values)``'s figure, redrawn on every change.
+
+    ``draw`` returns a figure (closed to pyplot once shown, so that the
+    notebook does not show it again) or the PNG bytes of one.
+    """
+    from IPython.display import Image, display
 
     output = widgets.Output()
 
@@ -20,9 +53,10 @@ def interactive_figure(draw, controls: dict) -> widgets.VBox:
         values = {name: control.value for name, control in controls.items()}
         with output:
             output.clear_output(wait=True)
-            figure = draw(**values)
-            display(figure)
-            plt.close(figure)
+            shown = draw(**values)
+            display(Image(shown if isinstance(shown, bytes) else figure_png(shown), format="png"))
+            if not isinstance(shown, bytes):
+                plt.close(shown)
 
     for control in controls.values():
         control.observe(redraw, names="value")
@@ -45,7 +79,9 @@ def tilted_normal(tilt_x_deg: float, tilt_y_deg: float):
 def epipolar_explorer(rig, uv_left, depth_range_mm=(20.0, 1000.0)) -> widgets.VBox:
     """Sliders for glass distance, thickness and tilt; the epipolar curves of ``uv_left`` are redrawn.
 
-    The curves of the rig as given stay in grey for comparison.
+    The curves of the rig as given stay in grey for comparison: they, the
+    frame and the layout are drawn once, and a change draws only the moved
+    curves over that picture.
     """
     from fishnb import plotting
 
@@ -56,11 +92,24 @@ def epipolar_explorer(rig, uv_left, depth_range_mm=(20.0, 1000.0)) -> widgets.VB
         "tilt_x_deg": widgets.FloatSlider(value=0.0, min=-20.0, max=20.0, step=0.5, description="tilt x deg"),
         "tilt_y_deg": widgets.FloatSlider(value=0.0, min=-20.0, max=20.0, step=0.5, description="tilt y deg"),
     }
+    figure = plotting.epipolar_curves(rig, uv_left, depth_range_mm, colours=["0.75"] * len(uv_left))
+    plt.close(figure)  # shown by the widget only
+    ax, canvas = figure.axes[0], _agg_canvas(figure)
+    canvas.draw()
+    reference = canvas.copy_from_bbox(figure.bbox)
+    moved_artists = []
 
     def draw(distance_mm, thickness_mm, tilt_x_deg, tilt_y_deg):
         moved = rig.with_port(distance=distance_mm, thickness=thickness_mm, normal=tilted_normal(tilt_x_deg, tilt_y_deg))
-        figure = plotting.epipolar_curves(rig, uv_left, depth_range_mm, colours=["0.75"] * len(uv_left))
-        return plotting.epipolar_curves(moved, uv_left, depth_range_mm, ax=figure.axes[0])
+        for artist in moved_artists:
+            artist.remove()
+        before = set(ax.get_children())
+        plotting.epipolar_curves(moved, uv_left, depth_range_mm, ax=ax)
+        moved_artists[:] = sorted((artist for artist in ax.get_children() if artist not in before), key=lambda artist: artist.get_zorder())
+        canvas.restore_region(reference)
+        for artist in moved_artists:
+            ax.draw_artist(artist)
+        return canvas_png(canvas)
 
     return interactive_figure(draw, controls)
 
@@ -132,7 +181,9 @@ def ablation_explorer(caches) -> widgets.VBox:
     """Toggle Qu/Te/Di and move the thresholds; the measured-vs-true plot, RMSE and bad matches update.
 
     ``caches`` are detected datasets (:func:`fishnb.evaluate.detect_dataset`):
-    the detector does not run again, only matching, refinement and filters.
+    the detector does not run again.  Matching, refinement, triangulation and
+    standard errors run once per setting of what they depend on (:func:`_unfiltered`);
+    a control that only moves a filter applies the filters to those rows again.
     """
     import pandas as pd
 
@@ -152,12 +203,51 @@ def ablation_explorer(caches) -> widgets.VBox:
         "max_reprojection_px": widgets.FloatSlider(value=0.0, min=0.0, max=50.0, step=1.0, description="max reproj (0: off)"),
     }
 
+    measured = {}
+    figure = None  # laid out once, drawn into again on every change
+
     def draw(Qu, Te, Di, max_reprojection_px, **thresholds):
+        nonlocal figure
         config = replace(base, quality_filter=Qu, template_refinement=Te, direction_filter=Di, max_reprojection_px=max_reprojection_px or None, **thresholds)
-        rows = pd.concat([run_config(cache, config) for cache in caches], ignore_index=True)
-        return plotting.measured_vs_true(rows, f"components: {config.components}")
+        unfiltered = _unfiltered(config)
+        if unfiltered not in measured:
+            measured[unfiltered] = pd.concat([run_config(cache, unfiltered) for cache in caches], ignore_index=True)
+        rows, title = _filtered(measured[unfiltered], config), f"components: {config.components}"
+        if figure is None:
+            figure = plotting.measured_vs_true(rows, title)
+        else:
+            figure.axes[0].cla()
+            plotting.measured_vs_true(rows, title, ax=figure.axes[0])
+        return figure
 
     return interactive_figure(draw, controls)
+
+
+def _unfiltered(config):
+    """``config`` with the filters that act only on finished measurements switched off.
+
+    Without [Te] no filter changes a measurement, only whether it is kept.
+    With [Te] the fish that [Qu] or the box test of [Di] drop are not refined,
+    so those stay; the axis-angle and reprojection tests still act last.
+    """
+    if config.template_refinement:
+        return replace(config, min_axis_angle_deg=0.0, max_reprojection_px=None)
+    return replace(config, quality_filter=False, direction_filter=False, max_reprojection_px=None, keep_quality=(), min_aspect=0.0, min_axis_angle_deg=0.0)
+
+
+def _filtered(rows, config):
+    """Measurement rows of :func:`_unfiltered` ``config`` with ``config``'s filters applied: status, reason, length."""
+    import numpy as np
+
+    from fishnb.stereo.filters import drop_reasons
+
+    measurable = rows["length_raw_mm"].notna().to_numpy()
+    reasons = drop_reasons(rows["quality_left"].to_numpy(), rows["quality_right"].to_numpy(), rows["box_aspect_left"].to_numpy(),
+                           rows["box_aspect_right"].to_numpy(), rows["direction_angle_deg"].to_numpy(), measurable, config,
+                           rows["reprojection_px"].to_numpy())
+    kept = np.array([reason == "" for reason in reasons], bool)
+    return rows.assign(status=np.where(kept, "measured", "dropped"), reason=reasons, components=config.components,
+                       length_mm=np.where(kept, rows["length_raw_mm"], np.nan))
 
 
 # ---------------------------------------------------------------- growth

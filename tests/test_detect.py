@@ -9,7 +9,7 @@ import pytest
 
 from fishnb.detect import Letterbox, detect, detection_columns, load_detector
 from fishnb.detect.decode import decode_batch, non_max_suppression
-from fishnb.detect.letterbox import PAD_VALUE, to_blob
+from fishnb.detect.letterbox import PAD_VALUE, letterbox_blob, to_blob
 from fishnb.detect.model import SHIPPED_MODEL
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
@@ -47,6 +47,35 @@ def test_blob_is_rgb_nchw_in_unit_range():
     np.testing.assert_allclose(blob[:, 2], 1.0)
     padded = Letterbox.fit((6, 4), (8, 8)).apply(image)
     assert (padded[0] == PAD_VALUE).all() and (padded[-1] == PAD_VALUE).all()
+
+
+@pytest.mark.parametrize("size, stride", [((2448, 2048), 32), ((2448, 2048), None), ((1224, 1024), 32), ((333, 777), 32), ((1024, 864), 32)])
+def test_letterbox_into_a_reused_buffer_is_the_resize_pasted_on_grey(size, stride, rng):
+    """One resize straight into the canvas, only the border painted: the same pixels as resizing, then pasting."""
+    import cv2
+
+    image = rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
+    box = Letterbox.fit(size, (1024, 1024), stride)
+    expected = np.full((box.input_size[1], box.input_size[0], 3), PAD_VALUE, np.uint8)
+    resized = image if box.resized_size == size else cv2.resize(image, box.resized_size, interpolation=cv2.INTER_LINEAR)
+    expected[box.pad_y : box.pad_y + resized.shape[0], box.pad_x : box.pad_x + resized.shape[1]] = resized
+    buffer = np.zeros_like(expected)  # stale content must not survive
+    np.testing.assert_array_equal(box.apply(image, buffer), expected)
+    np.testing.assert_array_equal(box.apply(image), expected)
+    blob = letterbox_blob([image, image[::-1].copy()], [box, box])
+    np.testing.assert_array_equal(blob, to_blob([expected, box.apply(image[::-1].copy())]))
+    # to_blob is RGB / 255 in float32, channels first, exactly
+    np.testing.assert_array_equal(blob[0], expected[..., ::-1].transpose(2, 0, 1).astype(np.float32) / np.float32(255))
+
+
+def test_tables_of_one_call_are_those_of_image_by_image_calls(onnx_model):
+    path, _ = onnx_model
+    model = load_detector(path)
+    images = [np.full((2048, 2448, 3), value, np.uint8) for value in (0, 60, 120)]
+    names = ["a", "b", "c"]
+    together = detect(model, images, names=names, batch_size=2)
+    apart = pd.concat([detect(model, [image], names=[name]) for image, name in zip(images, names)], ignore_index=True)
+    pd.testing.assert_frame_equal(together, apart, check_exact=True)
 
 
 def test_nms_keeps_the_best_of_overlapping_boxes():

@@ -70,18 +70,26 @@ def _edge_pair(angle_deg: float, shift_px: np.ndarray):
 
 
 def test_an_edge_at_a_small_angle_to_the_curve_is_found_where_it_crosses_the_curve():
-    """The band lets the peak slide along the edge (every shift along it fits); the curve crosses it once."""
-    shift = np.array([-40.37, 2.21])
-    left, right = _edge_pair(10.0, shift)
-    uv_left = np.array([200.0, 150.0])
-    truth = uv_left + shift
-    curve = np.stack([np.linspace(truth[0] - 150, truth[0] + 150, 40), np.full(40, truth[1])], 1)
-    start = truth + [1.0, -0.8]
-    on_curve, _, _ = refine_keypoint(left, right, uv_left, start, curve, np.ones(40, bool), PipelineConfig(curve_search=True))
-    in_band, _, _ = refine_keypoint(left, right, uv_left, start, curve, np.ones(40, bool), PipelineConfig(curve_search=False))
+    """The band lets the peak slide along the edge (every shift along it fits); the curve crosses it once.
+
+    Where on the ridge the band's peak lands depends on rounding (the CPU's
+    vector instructions decide among near-equal scores), so the band is judged
+    over several shifts: off by more than 5 px on some, by more than 1 px in
+    the median, while the curve search is within 0.25 px on every one.
+    """
+    on_curve, in_band = [], []
+    for shift in np.array([[-40.37, 2.21], [-33.1, -1.7], [-47.9, 3.4], [-25.2, 0.6], [-38.8, -2.9], [-44.6, 1.3]]):
+        left, right = _edge_pair(10.0, shift)
+        uv_left = np.array([200.0, 150.0])
+        truth = uv_left + shift
+        curve = np.stack([np.linspace(truth[0] - 150, truth[0] + 150, 40), np.full(40, truth[1])], 1)
+        start = truth + [1.0, -0.8]
+        for errors, curve_search in ((on_curve, True), (in_band, False)):
+            found, _, _ = refine_keypoint(left, right, uv_left, start, curve, np.ones(40, bool), PipelineConfig(curve_search=curve_search))
+            errors.append(np.linalg.norm(found - truth))
     # An error e along the curve is e sin(10 deg) across the edge: 0.25 px along is 0.04 px, the resampling's limit.
-    assert np.linalg.norm(on_curve - truth) < 0.25
-    assert np.linalg.norm(in_band - truth) > 5.0
+    assert max(on_curve) < 0.25, on_curve
+    assert max(in_band) > 5.0 and np.median(in_band) > 1.0, in_band
 
 
 def test_axis_warp_stretches_and_turns_the_fish_axis_onto_the_right_view():

@@ -66,6 +66,34 @@ def test_greedy_assignment_takes_the_cheapest_pairs_first():
     assert len(greedy_assignment(cost, max_cost=0.12)[0]) == 1
 
 
+def _cheapest_first(cost, max_cost):
+    """The greedy assignment spelled out: walk the pairs cheapest first (stable), stop at the first cost not allowed."""
+    order = np.argsort(cost, axis=None, kind="stable")
+    used_rows, used_cols, pairs = set(), set(), []
+    for i, j in zip(*np.unravel_index(order, cost.shape)):
+        if not np.isfinite(cost[i, j]) or cost[i, j] > max_cost:
+            break
+        if i not in used_rows and j not in used_cols:
+            used_rows.add(i)
+            used_cols.add(j)
+            pairs.append((i, j))
+    return pairs
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_greedy_assignment_in_rounds_is_the_cheapest_first_walk(seed):
+    """Ties (costs on a coarse grid), infinities, NaN and -inf, every shape and cap."""
+    rng = np.random.default_rng(seed)
+    for trial in range(150):
+        rows, cols = rng.integers(0, 8, 2)
+        cost = rng.integers(0, 5, (rows, cols)) / 4 if trial % 2 else rng.random((rows, cols))
+        cost[rng.random(cost.shape) < 0.2] = np.inf
+        cost[rng.random(cost.shape) < 0.05] = np.nan
+        cost[rng.random(cost.shape) < 0.02] = -np.inf
+        max_cost = (np.inf, 0.5, 0.9)[trial % 3]
+        assert list(zip(*greedy_assignment(cost, max_cost))) == _cheapest_first(cost, max_cost)
+
+
 def test_perfect_detections_match_correctly_and_the_cap_rejects_far_pairs():
     rig = rig_from_seed(5)
     points, _ = random_fish_in_view(rig, np.random.default_rng(1), 25)
@@ -195,6 +223,22 @@ def test_filters_give_reasons():
     assert off == [""]
     strict = drop_reasons(np.array(["high"] * 2), np.array(["high"] * 2), np.full(2, 2.0), np.full(2, 2.0), np.full(2, 80.0), np.ones(2, bool), PipelineConfig(max_reprojection_px=10.0), np.array([3.0, 25.0]))
     assert strict[0] == "" and strict[1].startswith("reprojection 25.0 px > 10 px")
+
+
+def test_filter_reasons_of_missing_values_and_several_reasons_at_once():
+    """NaN fails every test it takes part in (the box aspect is the left one's unless the right one is smaller)."""
+    nan = np.nan
+    reasons = drop_reasons(
+        np.array(["high", "high", "low", "high"], dtype=object), np.array(["high", "high", "high", "high"], dtype=object),
+        np.array([nan, 2.0, 1.0, 2.0]), np.array([2.0, nan, 2.0, 2.0]), np.array([80.0, 80.0, 10.0, nan]),
+        np.array([True, True, False, True]), PipelineConfig(max_reprojection_px=5.0), np.array([1.0, 1.0, 9.0, nan]),
+    )
+    assert reasons[0] == "Di: box aspect nan < 1.5"
+    assert reasons[1] == ""
+    assert reasons[2] == ("no length: the mouth or caudal-fin rays do not meet in the water; Qu: quality low/high (left/right), keeping high; "
+                          "Di: box aspect 1.00 < 1.5; Di: body 10 deg from the optical axis < 45; reprojection 9.0 px > 5 px: the keypoints do not meet in 3D")
+    assert reasons[3] == "Di: body nan deg from the optical axis < 45"
+    assert drop_reasons(np.array([]), np.array([]), np.array([]), np.array([]), np.array([]), np.array([], bool), PipelineConfig()) == []
 
 
 def test_oracle_pipeline_measures_lengths_close_to_the_truth(dataset):

@@ -200,3 +200,14 @@ def test_the_plain_scene_is_flat_sharp_and_noiseless(rig):
     assert np.sort(counts)[-2:].sum() > 0.97 * counts.sum()  # back wall and floor, one colour each (but where they meet)
     finished = sensor.finish(static.image, view, tank.optics, np.random.default_rng(0), sensor.NoiseBank(3, view.size))
     assert np.array_equal(finished, static.image)
+
+
+@pytest.mark.parametrize("shapes", [((3,), (3,)), ((40, 3), (40, 3)), ((6, 5, 3), (3,)), ((3,), (7, 3)), ((4, 1, 3), (1, 6, 3))])
+def test_the_renderers_cross_product_is_numpys_bit_for_bit(shapes, rng):
+    """So that replacing np.cross keeps every rendered image of a seed as it was."""
+    from fishnb.synth.vectors import cross
+
+    a, b = rng.normal(size=shapes[0]) * 300.0, rng.normal(size=shapes[1])
+    np.testing.assert_array_equal(cross(a, b), np.cross(a, b))
+    single = a.astype(np.float32)
+    assert cross(single, single * 2).dtype == np.float32

@@ -87,6 +87,9 @@ class _Session:
 
     points: np.ndarray
 
+    def get_providers(self):
+        return ["CPUExecutionProvider"]
+
     def run(self, _, feeds):
         n = len(next(iter(feeds.values())))
         return [np.repeat(self.points[None], n, 0).astype(np.float32), np.zeros((n, len(KEYPOINTS), 2), np.float32),
@@ -112,24 +115,49 @@ def test_refined_detections_map_the_network_output_back_to_image_pixels():
     # the crop's left end, along the 30 degree axis, is the lower-left end of the fish
     assert refined.keypoints_px[0, 0, 0] < refined.keypoints_px[0, 4, 0]
     np.testing.assert_array_equal(refined.boxes_px, boxes)  # a model without box margins keeps the detector's box
-    margins = {"x1": [0.0, 0.0, 7.0], "y1": [0.0, 0.0, 3.0], "x2": [0.0, 0.0, 5.0], "y2": [0.0, 0.0, 2000.0]}
+    margins = {"dorsal": [0.0] * 5, "ventral": [0.0] * 5, "snout": 0.1, "tail": 0.0, "px": 3.0}
     drawn, = refine_detections(KeypointModel(_Session(points), None, "crops", CROP_SIZE, 1.25, margins, sd_scale=1.5), [image], [detections])
     np.testing.assert_allclose(drawn.keypoint_sd_px, 1.5 * refined.keypoint_sd_px)  # standard deviations calibrated on held-out errors
-    low, high = drawn.keypoints_px[0].min(0), drawn.keypoints_px[0].max(0)
-    np.testing.assert_allclose(drawn.boxes_px[0], [low[0] - 7.0, low[1] - 3.0, high[0] + 5.0, 800.0])  # clipped to the image
+    fish = drawn.keypoints_px[0]
+    snout = fish[0] - 0.1 * (fish[4] - fish[0])  # the mouth is the lower-left end: the snout reaches further down-left
+    hull = np.vstack([fish, snout])
+    np.testing.assert_allclose(drawn.boxes_px[0], np.r_[hull.min(0) - 3.0, hull.max(0) + 3.0])
+    wide = dict(margins, px=2000.0)
+    clipped, = refine_detections(KeypointModel(_Session(points), None, "crops", CROP_SIZE, 1.25, wide), [image], [detections])
+    np.testing.assert_allclose(clipped.boxes_px[0], [0.0, 0.0, 1000.0, 800.0])  # clipped to the image
+
+
+def _fish(angle_deg, length, centre, rng):
+    """Keypoints of a fish: mouth to caudal fin along ``angle_deg``, the dorsal fin on one side, the ventral on the other."""
+    keypoints = _along(angle_deg, length, centre)
+    direction = (keypoints[4] - keypoints[0]) / length
+    normal = np.array([-direction[1], direction[0]]) * rng.choice([-1.0, 1.0])
+    keypoints[2] += 0.12 * length * normal
+    keypoints[3] -= 0.08 * length * normal
+    return keypoints + rng.normal(0, 1.0, keypoints.shape)
+
+
+TRUE_MARGINS = {"dorsal": [0.01, 0.03, 0.03, 0.1, 0.12], "ventral": [0.01, 0.05, 0.16, 0.05, 0.12], "snout": 0.01, "tail": 0.02, "px": 1.5}
 
 
 def test_box_margins_fitted_to_fish_draw_their_boxes_again():
     rng = np.random.default_rng(3)
-    keypoints = np.stack([_along(rng.uniform(-90, 90), rng.uniform(80, 900), rng.uniform(200, 1800, 2)) for _ in range(60)])
-    keypoints += rng.normal(0, 4, keypoints.shape)  # dorsal and ventral fins off the axis
-    true = {"x1": [0.01, 0.03, 0.7], "y1": [0.08, 0.04, 1.6], "x2": [0.0, 0.03, 1.1], "y2": [0.02, 0.05, 4.4]}
-    boxes = keypoint_boxes(keypoints, true)
+    keypoints = np.stack([_fish(rng.uniform(-180, 180), rng.uniform(80, 900), rng.uniform(200, 1800, 2), rng) for _ in range(80)])
+    boxes = keypoint_boxes(keypoints, TRUE_MARGINS)
     fitted = fit_box_margins(keypoints, boxes)
-    np.testing.assert_allclose(keypoint_boxes(keypoints, fitted), boxes, atol=0.05)
-    # a fish along x reaches past its ends by a L + c (x1, x2) and past its sides by b L + c (y1, y2)
-    flat = keypoint_boxes(_along(0.0)[None], true)[0]
-    np.testing.assert_allclose(flat - [400.0, 400.0, 600.0, 400.0], [-(0.01 * 200 + 0.7), -(0.04 * 200 + 1.6), 1.1, 0.05 * 200 + 4.4])
+    assert set(fitted) == set(TRUE_MARGINS) and np.ndim(fitted["dorsal"]) == 1
+    np.testing.assert_allclose(keypoint_boxes(keypoints, fitted), boxes, atol=0.5)
+
+
+def test_a_box_follows_the_fish_whichever_way_it_faces():
+    rng = np.random.default_rng(4)
+    fish = _fish(0.0, 400.0, (1000.0, 500.0), rng)
+    turned = 2 * np.array([1000.0, 500.0]) - fish  # the same fish turned by 180 degrees: dorsal fin on the other side
+    box, box_turned = keypoint_boxes(np.stack([fish, turned]), TRUE_MARGINS)
+    np.testing.assert_allclose(box_turned, np.r_[2000.0 - box[2], 1000.0 - box[3], 2000.0 - box[0], 1000.0 - box[1]])
+    # along x, the tail lobes reach 0.12 L to both sides of the caudal fin
+    caudal = fish[4]
+    assert box[1] <= caudal[1] - 0.12 * 400 - 1.5 + 1e-6 and box[3] >= caudal[1] + 0.12 * 400 + 1.5 - 1e-6
 
 
 def test_two_boxes_on_one_fish_keep_the_better_one():
@@ -155,3 +183,23 @@ def test_a_box_cut_short_gives_way_to_the_whole_fish_whatever_its_score():
     boxes = np.concatenate([keypoints.min(1) - 5, keypoints.max(1) + 5], axis=1)
     detections = Detections(boxes, np.array([0.9, 0.8, 0.7]), np.zeros(3, int), keypoints, np.ones((3, 5)), np.ones((3, 3)) / 3)
     np.testing.assert_array_equal(one_per_fish(detections).scores, [0.8, 0.7])
+
+
+def test_a_model_with_margins_of_another_form_is_refused_with_the_fix(tmp_path):
+    import json
+
+    import onnx
+
+    from fishnb.detect.topdown import METADATA_TOPDOWN, SHIPPED_KEYPOINT_MODEL, load_keypoint_model
+    from fishnb.errors import FishnbInputError
+
+    model = onnx.load(str(SHIPPED_KEYPOINT_MODEL))
+    entry = next(e for e in model.metadata_props if e.key == METADATA_TOPDOWN)
+    settings = json.loads(entry.value)
+    for margins in ({"x1": [0.0, 0.03, 0.7], "y1": [0.0, 0.04, 1.6], "x2": [0.0, 0.03, 1.1], "y2": [0.0, 0.05, 4.4]},  # an older form
+                    dict(TRUE_MARGINS, px=float("nan")), dict(TRUE_MARGINS, dorsal=[0.1] * 4)):
+        entry.value = json.dumps({**settings, "box_margins": margins})
+        path = tmp_path / "old.onnx"
+        onnx.save(model, str(path))
+        with pytest.raises(FishnbInputError, match="old.onnx.*python -m fishnb.train.boxes"):
+            load_keypoint_model(path)

@@ -124,6 +124,21 @@ def test_keypoint_covariance_parts_add_up():
     assert np.all(np.linalg.eigvalsh(both.keypoint_cov_mm2) > 0)
 
 
+def test_each_rig_gets_its_own_calibration_though_the_last_one_is_kept():
+    """The rig's parameters are worked out once per rig object: switching rigs back and forth gives each rig's answer."""
+    base = rig_from_seed(10)
+    narrow, wide = with_covariance(base, np.diag(SD_THETA**2)), with_covariance(base, np.diag((3 * SD_THETA) ** 2))
+    uv_left, uv_right, _ = fish_pixels(base, 10, 4)
+    sd = np.ones((4, 5))
+    first = fish_uncertainty(narrow, uv_left, uv_right, sd, sd).length.rig_mm2
+    other = fish_uncertainty(wide, uv_left, uv_right, sd, sd).length.rig_mm2
+    exact = fish_uncertainty(base, uv_left, uv_right, sd, sd).length.rig_mm2
+    again = fish_uncertainty(narrow, uv_left, uv_right, sd, sd).length.rig_mm2
+    np.testing.assert_allclose(other, 9 * first, rtol=1e-9)
+    np.testing.assert_array_equal(again, first)
+    assert np.all(exact == 0) and np.all(first > 0)
+
+
 def test_missing_keypoints_give_nan_not_errors():
     rig = rig_from_seed(10)
     uv_left, uv_right, _ = fish_pixels(rig, 10, 3)

@@ -89,13 +89,13 @@ def match_labelled(detections: pd.DataFrame, boxes_px: np.ndarray, quality: np.n
 HEAD_TAIL_MIN = 0.99  # the share of matched high fish with mouth and caudal fin in order that a model must reach
 
 
-def head_tail_summary(matched: pd.DataFrame, quality: str = "high") -> dict:
-    """Share of matched ``quality`` fish whose predicted mouth lies nearer the true mouth than the true caudal fin.
+def head_tail_summary(matched: pd.DataFrame, quality: str | None = "high") -> dict:
+    """Share of matched ``quality`` fish (None: all) whose predicted mouth lies nearer the true mouth than the true caudal fin.
 
     Also per facing direction: a detector that puts the mouth at a fixed side
     of the image shows as 100 % for one and 0 % for the other.
     """
-    rows = matched[(matched["quality_true"] == quality) & matched["head_tail_right"].notna()]
+    rows = matched[((matched["quality_true"] == quality) if quality else True) & matched["head_tail_right"].notna()]
     result = {"head_tail_fish": int(len(rows)), "head_tail_right": float(rows["head_tail_right"].mean()) if len(rows) else None}
     for facing in ("left", "right"):
         part = rows[rows["facing"] == facing]

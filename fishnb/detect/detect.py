@@ -8,13 +8,14 @@ keypoint, in original-image pixels (fishnb's centre convention).
 """
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 
 from fishnb import validate
 from fishnb.detect.decode import Detections, decode_batch
-from fishnb.detect.letterbox import fit_batch, to_blob
+from fishnb.detect.letterbox import Letterbox, fit_batch, letterbox_blob
 from fishnb.detect.model import QUALITY_UNKNOWN, DetectorModel, run_network
 from fishnb.detect.topdown import KeypointModel, refine_detections
 from fishnb.errors import FishnbInputError
@@ -49,6 +50,23 @@ def _as_bgr(image, name: str) -> np.ndarray:
     return np.ascontiguousarray(image[..., :3])
 
 
+class PreparedBatch(NamedTuple):
+    """A batch of images made ready for the network: each image's letterbox and the ``(B, 3, H, W)`` input."""
+
+    letterboxes: list[Letterbox]
+    blob: np.ndarray
+
+
+def prepare_batch(model: DetectorModel, images_bgr: list[np.ndarray], rect: bool = True) -> PreparedBatch:
+    """The letterboxes and the network input of a batch of BGR images (see :func:`detect_arrays` for ``rect``).
+
+    Apart from :func:`detect_arrays` so that it can run ahead, on another
+    thread, while the network works on the previous batch (OpenCV releases the GIL).
+    """
+    boxes = fit_batch([(im.shape[1], im.shape[0]) for im in images_bgr], model.input_size, model.stride if rect else None)
+    return PreparedBatch(boxes, letterbox_blob(images_bgr, boxes))
+
+
 def detect_arrays(
     model: DetectorModel,
     images_bgr: list[np.ndarray],
@@ -58,6 +76,7 @@ def detect_arrays(
     rect: bool = True,
     timer: StageTimer | None = None,
     keypoint_model: KeypointModel | None = None,
+    prepared: PreparedBatch | None = None,
 ) -> list[Detections]:
     """Detections of a batch of BGR images, run through the network in one call.
 
@@ -66,39 +85,44 @@ def detect_arrays(
     (same scale, fewer pixels; ultralytics' predictor does the same).
     ``keypoint_model``: the keypoint stage [Kp] finds every detection's
     keypoints again in full-resolution crops (all crops of the batch in one call).
+    ``prepared``: :func:`prepare_batch` of these images, made beforehand.
     """
     timer = timer or StageTimer()
-    with timer.stage("preprocess"):
-        boxes = fit_batch([(im.shape[1], im.shape[0]) for im in images_bgr], model.input_size, model.stride if rect else None)
-        blob = to_blob([box.apply(im) for box, im in zip(boxes, images_bgr)])
+    if prepared is None:
+        with timer.stage("preprocess"):
+            prepared = prepare_batch(model, images_bgr, rect)
     with timer.stage("network"):
-        output = run_network(model, blob)
+        output = run_network(model, prepared.blob)
     with timer.stage("postprocess"):
-        found = decode_batch(output, boxes, len(model.class_names), len(model.keypoints), conf, iou, max_det)
+        found = decode_batch(output, prepared.letterboxes, len(model.class_names), len(model.keypoints), conf, iou, max_det)
     if keypoint_model is None:
         return found
     with timer.stage("keypoints"):
         return refine_detections(keypoint_model, images_bgr, found, timer)
 
 
-def detections_table(model: DetectorModel, detections: Detections, image_name: str) -> pd.DataFrame:
-    """The rows of one image's detections (see the module docstring for the columns)."""
-    n = len(detections)
-    columns = {"image": [image_name] * n, "detection": np.arange(n)}
-    columns.update(zip(BOX_COLUMNS, detections.boxes_px.T))
-    columns["score"] = detections.scores
-    columns["class_name"] = np.asarray(model.class_names, dtype=object)[detections.classes] if n else []
+def detections_table(model: DetectorModel, detections: list[Detections], image_names: list[str]) -> pd.DataFrame:
+    """One table of the detections of several images (see the module docstring for the columns), built once."""
+    counts = [len(d) for d in detections]
+    n = sum(counts)
+    joined = {field: np.concatenate([getattr(d, field) for d in detections]) for field in ("boxes_px", "scores", "classes", "keypoints_px", "keypoint_conf", "quality_prob")}
+    columns = {"image": np.repeat(np.asarray(image_names, dtype=object), counts), "detection": np.concatenate([np.arange(c) for c in counts])}
+    columns.update(zip(BOX_COLUMNS, joined["boxes_px"].T))
+    columns["score"] = joined["scores"]
+    columns["class_name"] = np.asarray(model.class_names, dtype=object)[joined["classes"]]
     if model.has_quality:
-        columns["quality"] = np.asarray(QUALITY_CLASSES, dtype=object)[detections.quality_prob.argmax(axis=1)] if n else []
-        columns.update(zip(QUALITY_COLUMNS, detections.quality_prob.T))
+        columns["quality"] = np.asarray(QUALITY_CLASSES, dtype=object)[joined["quality_prob"].argmax(axis=1)]
+        columns.update(zip(QUALITY_COLUMNS, joined["quality_prob"].T))
     else:
         columns["quality"] = [QUALITY_UNKNOWN] * n
         columns.update({name: np.full(n, np.nan) for name in QUALITY_COLUMNS})
+    with_sd = all(d.keypoint_sd_px is not None for d in detections)
+    sd_px = np.concatenate([d.keypoint_sd_px for d in detections]) if with_sd else np.full(joined["keypoint_conf"].shape, np.nan)
     for k, name in enumerate(model.keypoints):
-        columns[f"{name}_u"] = detections.keypoints_px[:, k, 0]
-        columns[f"{name}_v"] = detections.keypoints_px[:, k, 1]
-        columns[f"{name}_conf"] = detections.keypoint_conf[:, k]
-        columns[f"{name}_sd_px"] = detections.keypoint_sd_px[:, k] if detections.keypoint_sd_px is not None else np.full(n, np.nan)
+        columns[f"{name}_u"] = joined["keypoints_px"][:, k, 0]
+        columns[f"{name}_v"] = joined["keypoints_px"][:, k, 1]
+        columns[f"{name}_conf"] = joined["keypoint_conf"][:, k]
+        columns[f"{name}_sd_px"] = sd_px[:, k]
     return pd.DataFrame(columns, columns=detection_columns(model.keypoints))
 
 
@@ -139,13 +163,13 @@ def detect(
         from tqdm.auto import tqdm
 
         starts = tqdm(starts, desc="detect", unit="batch")
-    tables = []
+    found = []
     for start in starts:
         with timer.stage("read"):
             batch = [_as_bgr(im, name) for im, name in zip(images[start : start + batch_size], names[start : start + batch_size])]
         padding = batch_size - len(batch) if model.fixed_batch else 0
-        found = detect_arrays(model, batch + [batch[-1]] * padding, conf, iou, max_det, rect, timer, keypoint_model)
-        tables += [detections_table(model, d, name) for d, name in zip(found, names[start : start + batch_size])]
-    if not tables:
+        found += detect_arrays(model, batch + [batch[-1]] * padding, conf, iou, max_det, rect, timer, keypoint_model)[: len(batch)]
+    if not found:
         return pd.DataFrame(columns=detection_columns(model.keypoints))
-    return pd.concat(tables, ignore_index=True)
+    with timer.stage("table"):
+        return detections_table(model, found, names)

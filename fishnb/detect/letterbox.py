@@ -62,13 +62,23 @@ class Letterbox:
     def resized_size(self) -> tuple[int, int]:
         return round(self.image_size[0] * self.gain_x), round(self.image_size[1] * self.gain_y)
 
-    def apply(self, image: np.ndarray) -> np.ndarray:
-        """The ``(H_in, W_in, 3)`` uint8 network image of an ``(h, w, 3)`` image (channel order kept)."""
-        resized = image
-        if (image.shape[1], image.shape[0]) != self.resized_size:
-            resized = cv2.resize(image, self.resized_size, interpolation=cv2.INTER_LINEAR)
-        canvas = np.full((self.input_size[1], self.input_size[0], 3), PAD_VALUE, dtype=np.uint8)
-        canvas[self.pad_y : self.pad_y + resized.shape[0], self.pad_x : self.pad_x + resized.shape[1]] = resized
+    def apply(self, image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The ``(H_in, W_in, 3)`` uint8 network image of an ``(h, w, 3)`` image (channel order kept).
+
+        The image is resized once, straight into its place in the canvas
+        (``out``, a buffer of that shape to fill and return, or a new one);
+        only the padding around it is painted grey.
+        """
+        canvas = out if out is not None else np.empty((self.input_size[1], self.input_size[0], 3), dtype=np.uint8)
+        width, height = self.resized_size
+        x0, y0, x1, y1 = self.pad_x, self.pad_y, self.pad_x + width, self.pad_y + height
+        inner = canvas[y0:y1, x0:x1]
+        if (image.shape[1], image.shape[0]) == (width, height):
+            inner[...] = image
+        else:
+            cv2.resize(image, (width, height), dst=inner, interpolation=cv2.INTER_LINEAR)
+        canvas[:y0] = canvas[y1:] = PAD_VALUE
+        canvas[y0:y1, :x0] = canvas[y0:y1, x1:] = PAD_VALUE
         return canvas
 
     def to_image_px(self, xy_input: np.ndarray) -> np.ndarray:
@@ -92,7 +102,31 @@ def fit_batch(image_sizes: list[tuple[int, int]], input_size: tuple[int, int], s
     return [Letterbox.fit(size, input_size, stride) for size in image_sizes]
 
 
-def to_blob(images_bgr: list[np.ndarray]) -> np.ndarray:
-    """The network input ``(B, 3, H, W)``: RGB float32 in [0, 1], from letterboxed ``(H, W, 3)`` uint8 BGR images."""
-    batch = np.stack(images_bgr)[..., ::-1].transpose(0, 3, 1, 2)
-    return np.divide(np.ascontiguousarray(batch), np.float32(255), dtype=np.float32)
+# uint8 -> float32 in [0, 1] as a table: v / 255 rounded once, the value the division gives.
+_UNIT_SCALE = np.arange(256, dtype=np.float32) / np.float32(255)
+
+
+def fill_blob(blob: np.ndarray, image_bgr: np.ndarray) -> None:
+    """Write one ``(H, W, 3)`` uint8 BGR image into ``blob (3, H, W)`` as RGB float32 in [0, 1] (one table look-up per channel)."""
+    for channel, plane in enumerate(cv2.split(image_bgr)):
+        cv2.LUT(plane, _UNIT_SCALE, dst=blob[2 - channel])
+
+
+def to_blob(images_bgr: list[np.ndarray] | np.ndarray) -> np.ndarray:
+    """The network input ``(B, 3, H, W)``: RGB float32 in [0, 1], from letterboxed ``(H, W, 3)`` uint8 BGR images
+    (a list, or a ``(B, H, W, 3)`` array, which may be empty)."""
+    height, width = images_bgr.shape[1:3] if isinstance(images_bgr, np.ndarray) else images_bgr[0].shape[:2]
+    blob = np.empty((len(images_bgr), 3, height, width), dtype=np.float32)
+    for index, image in enumerate(images_bgr):
+        fill_blob(blob[index], image)
+    return blob
+
+
+def letterbox_blob(images_bgr: list[np.ndarray], letterboxes: list[Letterbox]) -> np.ndarray:
+    """:func:`to_blob` of the images letterboxed by ``letterboxes`` (one input size), through one reused canvas."""
+    width, height = letterboxes[0].input_size
+    canvas = np.empty((height, width, 3), dtype=np.uint8)
+    blob = np.empty((len(images_bgr), 3, height, width), dtype=np.float32)
+    for index, (box, image) in enumerate(zip(letterboxes, images_bgr)):
+        fill_blob(blob[index], box.apply(image, canvas))
+    return blob

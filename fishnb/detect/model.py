@@ -26,6 +26,7 @@ QUALITY_UNKNOWN = "unknown"
 METADATA_KEYPOINTS = "fishnb_keypoints"
 METADATA_QUALITY = "fishnb_quality_classes"
 SHIPPED_MODEL = MODELS / "fishnb-yolo11n-pose-quality.onnx"
+FOLDER_DETECTOR = "detector.onnx"  # the detector of a model folder (``fishnb train``), beside its keypoint stage
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,10 @@ class DetectorModel:
 def default_providers() -> list[str]:
     """The installed GPU execution providers of onnxruntime (CUDA, ROCm, CoreML, DirectML), then the CPU.
 
-    TensorRT is left out: it compiles an engine on first use (minutes); pass it explicitly to use it.
+    The CUDA provider comes with the ``onnxruntime-gpu`` package, which
+    replaces ``onnxruntime`` (the same ``onnxruntime`` module: uninstall one
+    before installing the other, never both).  TensorRT is left out: it
+    compiles an engine on first use (minutes); pass it explicitly to use it.
     """
     preferred = ("CUDAExecutionProvider", "ROCMExecutionProvider", "CoreMLExecutionProvider", "DmlExecutionProvider")
     available = ort.get_available_providers()
@@ -77,13 +81,16 @@ def load_detector(
 ) -> DetectorModel:
     """Open an ONNX model and check that it detects fish with fishnb's keypoints and quality head.
 
-    ``path`` defaults to the shipped model (``data/models/``).  A model with
+    ``path`` defaults to the shipped model (``data/models/``); a model folder
+    (``fishnb train``'s ``OUT/model``) gives its ``detector.onnx``.  A model with
     other keypoints is refused; a model without the quality head is refused
     unless ``allow_without_quality`` (its detections get quality ``unknown``).
     ``providers`` defaults to :func:`default_providers`; ``threads`` caps the
     CPU threads (onnxruntime's default: all cores).
     """
     path = Path(path) if path is not None else SHIPPED_MODEL
+    if path.is_dir():  # a model folder, as fishnb train writes it
+        path = path / FOLDER_DETECTOR
     if not path.is_file():
         hint = " (the shipped model is missing: pass --model)" if path == SHIPPED_MODEL else ""
         raise FishnbInputError(f"{path}: no such model file{hint}")
@@ -192,6 +199,29 @@ def _input_size(meta: dict, model_input, path: Path) -> tuple[int, int]:
     return w, h
 
 
+def on_gpu(session: ort.InferenceSession) -> bool:
+    """Whether onnxruntime runs ``session`` on an accelerator (its first provider is not the CPU's)."""
+    return session.get_providers()[0] != "CPUExecutionProvider"
+
+
+def run_session(session: ort.InferenceSession, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """All outputs of ``session`` for numpy ``feeds``.
+
+    On an accelerator the call goes through onnxruntime's I/O binding: each
+    input is copied from its numpy array to the device once, and each
+    output comes back in one copy, into a numpy array.
+    """
+    if not on_gpu(session):
+        return session.run(None, feeds)
+    binding = session.io_binding()
+    for name, array in feeds.items():
+        binding.bind_cpu_input(name, np.ascontiguousarray(array))
+    for output in session.get_outputs():
+        binding.bind_output(output.name)
+    session.run_with_iobinding(binding)
+    return binding.copy_outputs_to_cpu()
+
+
 def run_network(model: DetectorModel, blob: np.ndarray) -> np.ndarray:
     """The raw ``(B, channels, anchors)`` float32 output for a ``(B, 3, H, W)`` input."""
-    return model.session.run(None, {model.input_name: blob})[0]
+    return run_session(model.session, {model.input_name: blob})[0]

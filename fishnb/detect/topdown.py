@@ -31,7 +31,8 @@ import numpy as np
 import onnxruntime as ort
 
 from fishnb.detect.decode import Detections
-from fishnb.detect.letterbox import PAD_VALUE
+from fishnb.detect.letterbox import PAD_VALUE, to_blob
+from fishnb.detect.model import on_gpu, open_session, run_session
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
 from fishnb.resources import MODELS
@@ -39,12 +40,13 @@ from fishnb.timing import StageTimer
 
 METADATA_TOPDOWN = "fishnb_topdown"
 SHIPPED_KEYPOINT_MODEL = MODELS / "fishnb-keypoints.onnx"
+FOLDER_KEYPOINTS = "keypoints.onnx"  # the keypoint stage of a model folder (``fishnb train``)
 CROP_SIZE = (192, 80)  # (width, height) of the crop, crop pixels
 MARGIN = 1.25  # the crop's width over the box's extent along the fish axis
 MIN_SPREAD = 0.3  # keypoints spread over less than this share of the box diagonal: use the box's long side
 MAX_END_SHIFT = 0.15  # a detection whose ends lie this close (share of the length) to another's axis is on that fish
 MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
-BOX_EDGES = ("x1", "y1", "x2", "y2")
+DORSAL = KEYPOINTS.index("dorsal_fin")
 MIN_VISIBLE = 0.5  # the box is drawn from the keypoints only where all of them are this likely visible
 
 
@@ -62,10 +64,10 @@ class KeypointModel:
 
 
 def load_keypoint_model(path: str | Path | None = None, providers: list[str] | None = None, threads: int | None = None) -> KeypointModel:
-    """Open a keypoint-stage ONNX model (default: the shipped one) and check its metadata."""
-    from fishnb.detect.model import open_session
-
+    """Open a keypoint-stage ONNX model (default: the shipped one; a model folder: its ``keypoints.onnx``) and check its metadata."""
     path = Path(path) if path is not None else SHIPPED_KEYPOINT_MODEL
+    if path.is_dir():  # a model folder, as fishnb train writes it
+        path = path / FOLDER_KEYPOINTS
     if not path.is_file():
         raise FishnbInputError(f"{path}: no such keypoint model file (train one with `python -m fishnb.train`, or pass --keypoint-model none)")
     session = open_session(path, providers, threads)
@@ -80,13 +82,24 @@ def load_keypoint_model(path: str | Path | None = None, providers: list[str] | N
     if keypoints != KEYPOINTS:
         raise FishnbInputError(f"{path}: the model predicts keypoints {settings.get('keypoints')}; fishnb needs {', '.join(KEYPOINTS)}")
     box_margins = settings.get("box_margins")
-    if box_margins is not None and not (isinstance(box_margins, dict) and set(box_margins) == set(BOX_EDGES)
-                                        and all(np.shape(v) == (3,) and np.isfinite(v).all() for v in box_margins.values())):
-        raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has no valid 'box_margins' (three numbers per edge of {', '.join(BOX_EDGES)})")
+    if box_margins is not None and not _valid_box_margins(box_margins):
+        raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has no valid 'box_margins' ({len(KEYPOINTS)} numbers each for "
+                               f"'dorsal' and 'ventral', one each for 'snout', 'tail' and 'px'; fit them again with "
+                               f"`python -m fishnb.train.boxes {path.name} --data TRAINING_SETS --out NEW.onnx`)")
     sd_scale = settings.get("sd_scale", 1.0)
     if not (isinstance(sd_scale, (int, float)) and np.isfinite(sd_scale) and sd_scale > 0):
         raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has an invalid 'sd_scale' ({sd_scale!r}; a positive number)")
     return KeypointModel(session, path, session.get_inputs()[0].name, crop_size, margin, box_margins, float(sd_scale))
+
+
+def _valid_box_margins(box_margins) -> bool:
+    """Whether model metadata holds the ``box_margins`` of :func:`keypoint_boxes`: finite numbers of the right shapes."""
+    shapes = {"dorsal": (len(KEYPOINTS),), "ventral": (len(KEYPOINTS),), "snout": (), "tail": (), "px": ()}
+    try:
+        return isinstance(box_margins, dict) and set(box_margins) == set(shapes) and all(
+            np.shape(box_margins[name]) == shape and np.isfinite(np.asarray(box_margins[name], float)).all() for name, shape in shapes.items())
+    except (TypeError, ValueError):
+        return False
 
 
 def axis_angles(boxes_px: np.ndarray, keypoints_px: np.ndarray, min_spread: float = MIN_SPREAD) -> np.ndarray:
@@ -144,8 +157,8 @@ def cut_crops(image: np.ndarray, transforms: np.ndarray, crop_size=CROP_SIZE) ->
         pyramid.append(cv2.pyrDown(pyramid[-1]))
     crops = np.empty((len(transforms), height, width, *image.shape[2:]), dtype=image.dtype)
     for i, (transform, level) in enumerate(zip(transforms, levels)):
-        crops[i] = cv2.warpAffine(pyramid[level], transform / 2**level, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                  borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_VALUE,) * 4)
+        cv2.warpAffine(pyramid[level], transform / 2**level, (width, height), dst=crops[i], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_VALUE,) * 4)
     return crops
 
 
@@ -155,8 +168,9 @@ def to_image_px(points_crop: np.ndarray, transforms: np.ndarray) -> np.ndarray:
 
 
 def crops_blob(crops_bgr: np.ndarray) -> np.ndarray:
-    """``(n, 3, H, W)`` float32 RGB in [0, 1] of BGR uint8 crops ``(n, H, W, 3)``, as the network was trained."""
-    return np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
+    """``(n, 3, H, W)`` float32 RGB in [0, 1] of BGR uint8 crops ``(n, H, W, 3)``, as the network was trained
+    (the detector's conversion, :func:`fishnb.detect.letterbox.to_blob`)."""
+    return to_blob(crops_bgr)
 
 
 class KeypointOutput(NamedTuple):
@@ -168,45 +182,74 @@ class KeypointOutput(NamedTuple):
     quality: np.ndarray  # (n, 3) logits
 
 
+GPU_BATCH_STEP = 16  # on a GPU the crops are padded to a multiple of this: few input shapes, few cuDNN algorithm searches
+
+
 def run_keypoint_model(model: KeypointModel, blob: np.ndarray) -> KeypointOutput:
-    """The network's outputs for a ``(n, 3, H, W)`` blob of crops."""
-    if not len(blob):
+    """The network's outputs for a ``(n, 3, H, W)`` blob of crops (one call; on a GPU, padded to :data:`GPU_BATCH_STEP`)."""
+    n = len(blob)
+    if not n:
         k = len(KEYPOINTS)
         return KeypointOutput(np.zeros((0, k, 2)), np.zeros((0, k, 2)), np.zeros((0, k)), np.zeros((0, len(QUALITY_CLASSES))))
-    return KeypointOutput(*(a.astype(np.float64) for a in model.session.run(None, {model.input_name: blob})))
+    if on_gpu(model.session) and n % GPU_BATCH_STEP:
+        blob = np.concatenate([blob, np.zeros((GPU_BATCH_STEP - n % GPU_BATCH_STEP, *blob.shape[1:]), blob.dtype)])
+    return KeypointOutput(*(a[:n].astype(np.float64) for a in run_session(model.session, {model.input_name: blob})))
 
 
-def _box_features(keypoints_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The keypoints' bounding box ``(n, 2)`` low and high corners, and per image axis ``(2, n, 3)`` the features
-    ``L |e_i|, L |n_i|, 1`` of :func:`keypoint_boxes` (``L e`` the mouth -> caudal-fin vector, ``n`` its normal)."""
+def _outline_points(keypoints_px: np.ndarray, box_margins: dict) -> np.ndarray:
+    """``(n, 17, 2)``: the keypoints and the points of :func:`keypoint_boxes` the outline reaches."""
     axis = keypoints_px[:, CAUDAL] - keypoints_px[:, MOUTH]
     length = np.linalg.norm(axis, axis=-1)
-    unit = axis / np.where(length > 0, length, 1.0)[:, None]
-    features = np.stack([np.stack([length * np.abs(unit[:, i]), length * np.abs(unit[:, 1 - i]), np.ones_like(length)], axis=-1) for i in (0, 1)])
-    return keypoints_px.min(axis=1), keypoints_px.max(axis=1), features
+    unit = np.where(length[:, None] > 0, axis / np.where(length > 0, length, 1.0)[:, None], [1.0, 0.0])
+    normal = np.stack([-unit[:, 1], unit[:, 0]], axis=-1)
+    dorsal_side = np.einsum("ij,ij->i", keypoints_px[:, DORSAL] - keypoints_px[:, MOUTH], normal)
+    normal *= np.where(dorsal_side < 0, -1.0, 1.0)[:, None]  # towards the dorsal fin, whichever way the fish faces
+    reach = length[:, None, None] * normal[:, None, :]
+    return np.concatenate([
+        keypoints_px,
+        keypoints_px + np.asarray(box_margins["dorsal"], float)[None, :, None] * reach,
+        keypoints_px - np.asarray(box_margins["ventral"], float)[None, :, None] * reach,
+        (keypoints_px[:, MOUTH] - box_margins["snout"] * length[:, None] * unit)[:, None],
+        (keypoints_px[:, CAUDAL] + box_margins["tail"] * length[:, None] * unit)[:, None],
+    ], axis=1)
 
 
 def keypoint_boxes(keypoints_px: np.ndarray, box_margins: dict) -> np.ndarray:
     """``(n, 4)`` boxes of fish drawn around their keypoints ``(n, 5, 2)``.
 
-    The fish's outline reaches past its keypoints (fins, belly, snout) by an
-    amount that grows with its length and depends on how it lies: edge
-    ``x1`` lies ``a L |e_x| + b L |n_x| + c`` left of the leftmost keypoint,
-    with ``(a, b, c) = box_margins["x1"]`` (likewise ``y1`` with the ``y``
-    components, and ``x2``, ``y2`` beyond the largest coordinate).  The
-    coefficients are least squares on labelled fish (:func:`fit_box_margins`)
-    and ship in the keypoint model's metadata.
+    The fish's outline reaches past its keypoints (fin lobes, belly, back,
+    snout) by amounts that grow with its length ``L`` and turn with it: in
+    the fish's frame (``e`` the unit mouth -> caudal-fin vector, ``n`` its
+    normal on the dorsal fin's side) keypoint ``k`` reaches to ``p_k + d_k L
+    n`` and ``p_k - v_k L n``, the snout to ``p_mouth - s L e`` and the tail
+    to ``p_caudal + t L e``.  The box is the hull of these points grown by
+    ``m`` pixels (blur), with ``box_margins = {"dorsal": d (5), "ventral":
+    v (5), "snout": s, "tail": t, "px": m}``.  A hull that follows the fish
+    fits the drawn boxes of tilted fish (tail lobes below the caudal
+    keypoint) that margins around the keypoints' own box miss by 30 px and
+    more.  The numbers are least squares on labelled fish
+    (:func:`fit_box_margins`) and ship in the keypoint model's metadata.
     """
-    low, high, features = _box_features(keypoints_px)
-    margin = {edge: features[i % 2] @ np.asarray(box_margins[edge], float) for i, edge in enumerate(BOX_EDGES)}
-    return np.stack([low[:, 0] - margin["x1"], low[:, 1] - margin["y1"], high[:, 0] + margin["x2"], high[:, 1] + margin["y2"]], axis=-1)
+    points = _outline_points(keypoints_px, box_margins)
+    px = float(box_margins["px"])
+    return np.concatenate([points.min(axis=1) - px, points.max(axis=1) + px], axis=-1)
 
 
 def fit_box_margins(keypoints_px: np.ndarray, boxes_px: np.ndarray) -> dict:
-    """The ``box_margins`` of :func:`keypoint_boxes` that fit labelled fish (``(n, 5, 2)`` keypoints, ``(n, 4)`` boxes) best."""
-    low, high, features = _box_features(keypoints_px)
-    beyond = {"x1": low[:, 0] - boxes_px[:, 0], "y1": low[:, 1] - boxes_px[:, 1], "x2": boxes_px[:, 2] - high[:, 0], "y2": boxes_px[:, 3] - high[:, 1]}
-    return {edge: np.linalg.lstsq(features[i % 2], beyond[edge], rcond=None)[0].round(4).tolist() for i, edge in enumerate(BOX_EDGES)}
+    """The ``box_margins`` of :func:`keypoint_boxes` that fit labelled fish (``(n, 5, 2)`` keypoints, ``(n, 4)`` boxes)
+    best: robust least squares (soft L1 beyond 5 px, so that a few fish cut by the image edge or hidden in part do not
+    pull the rest), reaches between 0 and half the length."""
+    from scipy.optimize import least_squares
+
+    k = len(KEYPOINTS)
+
+    def unpack(x):
+        return {"dorsal": x[:k], "ventral": x[k : 2 * k], "snout": x[2 * k], "tail": x[2 * k + 1], "px": x[2 * k + 2]}
+
+    start = np.r_[np.full(2 * k + 2, 0.05), 2.0]
+    bounds = (np.r_[np.zeros(2 * k + 2), -10.0], np.r_[np.full(2 * k + 2, 0.5), 50.0])
+    fit = least_squares(lambda x: (keypoint_boxes(keypoints_px, unpack(x)) - boxes_px).ravel(), start, bounds=bounds, loss="soft_l1", f_scale=5.0)
+    return {name: (np.round(value, 4).tolist() if np.ndim(value) else round(float(value), 4)) for name, value in unpack(fit.x).items()}
 
 
 def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detections: list[Detections], timer: StageTimer | None = None) -> list[Detections]:
@@ -231,7 +274,7 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
     with timer.stage("keypoints crop"):
         transforms = [crop_transforms(d.boxes_px, axis_angles(d.boxes_px, d.keypoints_px), model.crop_size, model.margin) for d in detections]
         crops = [cut_crops(image, t, model.crop_size) for image, t in zip(images_bgr, transforms)]
-        blob = crops_blob(np.concatenate(crops)) if any(len(c) for c in crops) else np.zeros((0, 3, *model.crop_size[::-1]), np.float32)
+        blob = crops_blob(np.concatenate(crops))
     with timer.stage("keypoints network"):
         output = run_keypoint_model(model, blob)
     timer.add("keypoints fish", 0.0, len(blob))  # a count, for the time per fish

@@ -1,11 +1,25 @@
-"""Calibration and annotation formats of other tools: OpenCV, StereoMorph, VIAME/DIVE, EventMeasure, MATLAB.
+"""Calibration and annotation formats of other tools: OpenCV, StereoMorph, VIAME/DIVE, EventMeasure, MATLAB,
+COCO keypoints, YOLO-pose, DeepLabCut.
 
 Readers turn each into fishnb's own objects (a :class:`fishnb.rig.StereoRig`,
-a :class:`fishnb.geometry.dlt.DLTRig`, or a stereo keypoint table with the
-columns of :mod:`fishnb.lengths`); writers go back.  :mod:`fishnb.formats.detect`
-recognises an input by its content.
+a :class:`fishnb.geometry.dlt.DLTRig`, a stereo keypoint table with the
+columns of :mod:`fishnb.lengths`, or labelled single images,
+:class:`fishnb.formats.annotations.LabelledImage`); writers go back.
+:mod:`fishnb.formats.detect` recognises a calibration or keypoint input by
+its content, :func:`read_annotations` an annotation set.
 """
 
+from fishnb.formats.annotations import (
+    Annotations,
+    LabelledImage,
+    annotation_kind,
+    annotations_table,
+    detections_as_images,
+    parse_keypoint_map,
+    read_annotations,
+)
+from fishnb.formats.coco import read_coco, write_coco
+from fishnb.formats.deeplabcut import read_deeplabcut
 from fishnb.formats.detect import calibration_kind, keypoints_kind, load_calibration, read_stereo_keypoints
 from fishnb.formats.eventmeasure import read_eventmeasure
 from fishnb.formats.matlab import load_matlab
@@ -17,24 +31,38 @@ from fishnb.formats.stereomorph import (
     save_stereomorph_calibration,
     write_stereomorph_shapes,
 )
-from fishnb.formats.viame import read_viame, read_viame_stereo, viame_keypoints, write_viame
+from fishnb.formats.viame import read_viame, read_viame_stereo, viame_keypoints, write_viame, write_viame_detections
+from fishnb.formats.yolo import read_yolo, write_yolo
 
 __all__ = [
+    "Annotations",
+    "LabelledImage",
+    "annotation_kind",
+    "annotations_table",
     "calibration_kind",
+    "detections_as_images",
     "keypoints_kind",
     "load_calibration",
     "load_matlab",
     "load_opencv",
     "load_stereomorph_calibration",
     "load_stereomorph_shape",
+    "parse_keypoint_map",
+    "read_annotations",
+    "read_coco",
+    "read_deeplabcut",
     "read_eventmeasure",
     "read_stereo_keypoints",
     "read_stereomorph_shapes",
     "read_viame",
     "read_viame_stereo",
+    "read_yolo",
     "save_opencv",
     "save_stereomorph_calibration",
     "viame_keypoints",
+    "write_coco",
     "write_stereomorph_shapes",
     "write_viame",
+    "write_viame_detections",
+    "write_yolo",
 ]

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from fishnb.errors import FishnbInputError
+from fishnb.formats.annotations import box_around
 from fishnb.keypoints import LENGTH_FROM, LENGTH_TO
 from fishnb.output import atomic_path
 
@@ -45,8 +46,6 @@ _FIXED = ("track", "image", "frame", "tl_x", "tl_y", "br_x", "br_y", "confidence
 _NUMBER = r"(-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)"
 _KEYPOINT = re.compile(rf"^\(kp\)\s+(head|tail)\s+{_NUMBER}\s+{_NUMBER}\s*$")
 _ATTRIBUTE = re.compile(r"^\(atr\)\s+(\S+)\s+(.+)$")
-# Box margin around the keypoints of a fish written without a detection box.
-_BOX_MARGIN = 0.1
 
 
 def _number(text: str, where: str, column: str, integer: bool = False):
@@ -166,10 +165,13 @@ def _fish_metadata(keypoints: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame({"track": tracks, "frame": frames, "image": images, "species": species})
 
 
-def _box(points: np.ndarray) -> list[float]:
-    lo, hi = points.min(0), points.max(0)
-    margin = _BOX_MARGIN * max(float(np.linalg.norm(hi - lo)), 1.0)
-    return [lo[0] - margin, lo[1] - margin, hi[0] + margin, hi[1] + margin]
+def viame_row(track: int, image: str, frame: int, box, confidence: float, length_mm: float, species: str, score: float,
+              ends: dict, attributes: dict, decimals: int = 2) -> list[str]:
+    """The cells of one VIAME CSV row: ``ends`` maps ``head``/``tail`` to ``(u, v)``, ``attributes`` become ``(atr)`` fields."""
+    row = [str(int(track)), image, str(int(frame)), *(f"{v:.{decimals}f}" for v in box), f"{confidence:.4f}",
+           f"{length_mm:.3f}" if np.isfinite(length_mm) else "-1", species, f"{score:.4f}"]
+    row += [f"(kp) {end} {u:.3f} {v:.3f}" for end, (u, v) in ends.items()]
+    return row + [f"(atr) {name} {value}" for name, value in attributes.items()]
 
 
 def _viame_rows(keypoints: pd.DataFrame, lengths: pd.DataFrame, side: str) -> list[list[str]]:
@@ -183,17 +185,15 @@ def _viame_rows(keypoints: pd.DataFrame, lengths: pd.DataFrame, side: str) -> li
             continue
         meta = metadata.loc[fish]
         length = by_fish["length_mm"].get(fish, math.nan) if fish in by_fish.index else math.nan
-        box = _box(uv[seen])
-        row = [str(int(meta.track)), meta.image, str(int(meta.frame)), *(f"{v:.2f}" for v in box), "1.0",
-               f"{length:.3f}" if np.isfinite(length) else "-1", str(meta.species), "1.0"]
+        ends = {}
         for keypoint, end in ((LENGTH_FROM, "head"), (LENGTH_TO, "tail")):
             at = np.flatnonzero((points["keypoint"] == keypoint).to_numpy() & seen)
             if at.size:
-                row.append(f"(kp) {end} {uv[at[0], 0]:.3f} {uv[at[0], 1]:.3f}")
-        row.append(f"(atr) fishnb_fish {fish}")
+                ends[end] = uv[at[0]]
+        attributes = {"fishnb_fish": fish}
         if fish in by_fish.index and np.isfinite(by_fish["reprojection_px"].get(fish, math.nan)):
-            row.append(f"(atr) reprojection_px {by_fish['reprojection_px'][fish]:.3f}")
-        rows.append(row)
+            attributes["reprojection_px"] = f"{by_fish['reprojection_px'][fish]:.3f}"
+        rows.append(viame_row(meta.track, meta.image, meta.frame, box_around(uv[seen]), 1.0, length, str(meta.species), 1.0, ends, attributes))
     return rows
 
 
@@ -215,8 +215,36 @@ def write_viame(keypoints: pd.DataFrame, lengths: pd.DataFrame, directory: str |
     directory.mkdir(parents=True, exist_ok=True)
     paths = directory / names[0], directory / names[1]
     for side, path in zip(("left", "right"), paths):
-        with atomic_path(path) as temp, temp.open("w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(HEADER)
-            writer.writerows(_viame_rows(keypoints, lengths, side))
+        _write_rows(_viame_rows(keypoints, lengths, side), path)
     return paths
+
+
+def _write_rows(rows: list[list[str]], path: Path) -> Path:
+    with atomic_path(path) as temp, temp.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(HEADER)
+        writer.writerows(rows)
+    return path
+
+
+def write_viame_detections(images, path: str | Path) -> Path:
+    """Pre-labels for DIVE: the fish of :class:`fishnb.formats.annotations.LabelledImage` s as one VIAME CSV.
+
+    One row per fish: a track id of its own, the image's file name, its
+    index as the frame, the box (3 decimals), the detection score as the
+    confidence (1 without one), no length (-1), species ``fish``, its mouth
+    and caudal fin as the ``head`` and ``tail`` keypoints and its quality
+    class as the attribute ``quality``.  :func:`read_viame` reads it back.
+    """
+    from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+
+    mouth, caudal = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
+    rows = []
+    for frame, item in enumerate(images):
+        for n in range(len(item)):
+            ends = {end: item.keypoints_px[n, k] for end, k in (("head", mouth), ("tail", caudal)) if item.visibility[n, k] > 0}
+            score = float(item.score[n]) if item.score is not None and np.isfinite(item.score[n]) else 1.0
+            attributes = {"quality": QUALITY_CLASSES[item.quality[n]]} if item.quality[n] >= 0 else {}
+            rows.append(viame_row(len(rows) + 1, Path(item.image).name, frame, item.boxes_px[n], score, math.nan, "fish", score, ends,
+                                  attributes, decimals=3))
+    return _write_rows(rows, Path(path))

@@ -83,6 +83,14 @@ def _distances(source, source_port, target, target_port, uv_source, uv_target, r
     return distance_to_curve(picked, uv_target[cols])[0]
 
 
+def _padded_pairs(n: int) -> int:
+    """The smallest of 256, 1024, 4096, ... that holds ``n`` pairs."""
+    size = 256
+    while size < n:
+        size *= 4
+    return size
+
+
 def epipolar_distances(rig, uv_left: np.ndarray, uv_right: np.ndarray, rows: np.ndarray, cols: np.ndarray, depth_range_mm=(10.0, 1500.0), n_samples: int = 64) -> np.ndarray:
     """``(C, *K)`` distances (px) of right pixels ``uv_right[cols]`` from the epipolar curves of left pixels ``uv_left[rows]``.
 
@@ -92,14 +100,16 @@ def epipolar_distances(rig, uv_left: np.ndarray, uv_right: np.ndarray, rows: np.
     pixel is NaN (missing).  For a 150 px (box centres) or 20 px (keypoints)
     cap, 64 curve samples (chords within about 0.5 px of the curve) are
     plenty.  Detections are padded to at least 64 rows and the ``C`` pairs to
-    a power of two of at least 256, so that few compiled functions serve all image pairs.
+    256, 1024, 4096, ... (a power of four: each size is one compilation, and
+    the padding stays under four times the work), so that few compiled
+    functions serve all image pairs.
     """
     uv_left, uv_right = np.asarray(uv_left, float), np.asarray(uv_right, float)
     if len(rows) == 0:
         return np.zeros((0, *uv_left.shape[1:-1]))
     left = pad_rows(np.nan_to_num(uv_left), padded_size(len(uv_left), 64))
     right = pad_rows(np.nan_to_num(uv_right), padded_size(len(uv_right), 64))
-    size = padded_size(len(rows), 256)
+    size = _padded_pairs(len(rows))
     picked_rows, picked_cols = pad_rows(rows, size).astype(int), pad_rows(cols, size).astype(int)
     distances = _distances(*rig.view("left"), *rig.view("right"), left, right, picked_rows, picked_cols, tuple(depth_range_mm), n_samples)
     found = np.isfinite(uv_left[rows]).all(-1) & np.isfinite(uv_right[cols]).all(-1)
@@ -109,13 +119,13 @@ def epipolar_distances(rig, uv_left: np.ndarray, uv_right: np.ndarray, rows: np.
 def epipolar_distance_table(rig, uv_left: np.ndarray, uv_right: np.ndarray, depth_range_mm=(10.0, 1500.0), n_samples: int = 64) -> np.ndarray:
     """``(L, R, *K)``: :func:`epipolar_distances` for every pair of left and right detections.
 
-    The grid is padded too (NaN rows), so that it keeps one shape up to 64 detections per image.
+    Only the ``L R`` real pairs are measured (padded as :func:`epipolar_distances`
+    says): a grid padded to 64 x 64 detections costs four to ten times more
+    on a typical pair of 15-30 fish a side.
     """
-    left = pad_rows(np.asarray(uv_left, float), padded_size(len(uv_left), 64), np.nan)
-    right = pad_rows(np.asarray(uv_right, float), padded_size(len(uv_right), 64), np.nan)
-    rows, cols = np.indices((len(left), len(right))).reshape(2, -1)
-    distances = epipolar_distances(rig, left, right, rows, cols, depth_range_mm, n_samples)
-    return distances.reshape(len(left), len(right), *left.shape[1:-1])[: len(uv_left), : len(uv_right)]
+    rows, cols = np.indices((len(uv_left), len(uv_right))).reshape(2, -1)
+    distances = epipolar_distances(rig, uv_left, uv_right, rows, cols, depth_range_mm, n_samples)
+    return distances.reshape(len(uv_left), len(uv_right), *np.shape(uv_left)[1:-1])
 
 
 def rms_over_found(distances_px: np.ndarray) -> np.ndarray:
@@ -189,20 +199,30 @@ def matching_costs(rig, left, right, config: PipelineConfig = PipelineConfig()) 
 
 
 def greedy_assignment(cost: np.ndarray, max_cost: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs ``(i, j)`` taken cheapest first, each row and column at most once, finite costs ``<= max_cost`` only."""
+    """Pairs ``(i, j)`` taken cheapest first, each row and column at most once, finite costs ``<= max_cost`` only.
+
+    In rounds of array operations rather than a loop over the pairs: the
+    pairs are ranked by cost (ties in row-major order, a stable sort) up to
+    the first cost that is not allowed.  A pair that ranks first in its row
+    and in its column comes, in the cheapest-first order, before anything
+    that could block it, so each round takes all such pairs at once and
+    retires their rows and columns (greedy matching is the matching of
+    locally dominant pairs when ranks are distinct).  Pairs come cheapest first.
+    """
     order = np.argsort(cost, axis=None, kind="stable")
-    rows, cols = np.unravel_index(order, cost.shape)
-    used_rows, used_cols = np.zeros(cost.shape[0], bool), np.zeros(cost.shape[1], bool)
-    left, right = [], []
-    for i, j in zip(rows, cols):
-        if not np.isfinite(cost[i, j]) or cost[i, j] > max_cost:
-            break
-        if used_rows[i] or used_cols[j]:
-            continue
-        used_rows[i] = used_cols[j] = True
-        left.append(i)
-        right.append(j)
-    return np.asarray(left, int), np.asarray(right, int)
+    allowed = np.isfinite(cost.flat[order]) & (cost.flat[order] <= max_cost)
+    stop = order.size if allowed.all() else int(np.argmin(allowed))
+    blocked = order.size  # the rank of a pair that cannot be taken
+    rank = np.full(cost.shape, blocked)
+    rank.flat[order[:stop]] = np.arange(stop)
+    rows, taken = np.arange(cost.shape[0]), np.zeros(cost.shape, bool)
+    while stop and (rank < blocked).any():
+        cols = rank.argmin(axis=1)
+        dominant = (rank[rows, cols] < blocked) & (rank[:, cols].argmin(axis=0) == rows)
+        taken[rows[dominant], cols[dominant]] = True
+        rank[rows[dominant]] = blocked
+        rank[:, cols[dominant]] = blocked
+    return np.unravel_index(order[taken.flat[order]], cost.shape)
 
 
 def global_assignment(cost: np.ndarray, max_cost: float = np.inf) -> tuple[np.ndarray, np.ndarray]:

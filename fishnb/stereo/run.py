@@ -6,9 +6,11 @@ and ``truth.csv``) or any folder with ``left/`` and ``right/`` subfolders of
 images paired by file name.
 """
 
+import contextlib
 import json
 import os
-from concurrent.futures import ThreadPoolExecutor
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -114,23 +116,31 @@ class OnnxDetector:
     """The ONNX detector of :mod:`fishnb.detect`, run on both images of a pair in one batch, then the keypoint stage [Kp].
 
     ``keypoint_model``: a keypoint-stage ONNX file, ``None`` for the shipped
-    one, or ``False`` for none (the detector's own keypoints).
+    one, or ``False`` for none (the detector's own keypoints).  ``providers``:
+    onnxruntime's execution providers for both networks (default: a GPU
+    provider when one is installed, see :func:`fishnb.detect.model.default_providers`).
     """
 
-    def __init__(self, model_path=None, conf: float = 0.25, iou: float = 0.7, allow_without_quality: bool = False, keypoint_model=None):
+    def __init__(self, model_path=None, conf: float = 0.25, iou: float = 0.7, allow_without_quality: bool = False, keypoint_model=None, providers=None):
         from fishnb.detect import SHIPPED_MODEL, load_detector
         from fishnb.detect.topdown import load_keypoint_model
 
-        self.model = load_detector(model_path or SHIPPED_MODEL, allow_without_quality=allow_without_quality)
-        self.keypoint_model = load_keypoint_model(keypoint_model) if keypoint_model is not False else None
+        self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality)
+        self.keypoint_model = load_keypoint_model(keypoint_model, providers) if keypoint_model is not False else None
         self.conf, self.iou = conf, iou
 
-    def __call__(self, pair: str, image_left, image_right, timer: StageTimer, keypoints: bool = True):
-        """Detections of both images; ``keypoints``: with the keypoint stage (when the detector has one)."""
+    def prepare(self, image_left, image_right):
+        """The pair letterboxed into the network's input (:func:`fishnb.detect.detect.prepare_batch`), to run ahead of :meth:`__call__`."""
+        from fishnb.detect.detect import prepare_batch
+
+        return prepare_batch(self.model, [image_left, image_right])
+
+    def __call__(self, pair: str, image_left, image_right, timer: StageTimer, keypoints: bool = True, prepared=None):
+        """Detections of both images; ``keypoints``: with the keypoint stage (when the detector has one); ``prepared``: :meth:`prepare` of the pair."""
         from fishnb.detect import detect_arrays
 
         keypoint_model = self.keypoint_model if keypoints else None
-        left, right = detect_arrays(self.model, [image_left, image_right], self.conf, self.iou, timer=timer, keypoint_model=keypoint_model)
+        left, right = detect_arrays(self.model, [image_left, image_right], self.conf, self.iou, timer=timer, keypoint_model=keypoint_model, prepared=prepared)
         return left, right
 
 
@@ -152,7 +162,8 @@ def measure_provenance(config: PipelineConfig, rig) -> output.Provenance:
 
 
 def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None = None, config: PipelineConfig = PipelineConfig(), timer: StageTimer | None = None,
-                  progress: bool = True, resume: bool = True, provenance: output.Provenance | None = None, overwrite: bool = False) -> pd.DataFrame:
+                  progress: bool = True, resume: bool = True, provenance: output.Provenance | None = None, overwrite: bool = False,
+                  prefetch: int = 2, workers: int = 1) -> pd.DataFrame:
     """Measure every pair; with ``out`` (CSV, or ``.parquet``) the rows are written pair by pair, so an interrupted run keeps them.
 
     ``out`` is a :class:`fishnb.output.ResumableTable` claimed with
@@ -161,54 +172,124 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
     other settings or pairs is refused unless ``overwrite``, and
     ``resume=False`` starts again (both replace only a table that fishnb
     wrote).  Returns the rows of all pairs.
+
+    The pairs go through a pipeline (:class:`_Pipeline`): ``prefetch``
+    pairs are read and letterboxed ahead of the networks, and as many
+    measured behind them, by ``workers`` threads each; ``prefetch=0`` runs
+    everything in order on this thread.  The rows are the same either way.
     """
     timer = timer or StageTimer()
     if out is None:
-        return _measure_all(rig, pairs, detector, None, config, timer, progress)
+        return _measure_all(rig, pairs, detector, None, config, timer, progress, prefetch, workers)
     provenance = provenance or measure_provenance(config, rig)
     provenance = replace(provenance, reads=(*provenance.reads, *(path for p in pairs for path in (p.left, p.right))))
     with output.open_table(out, provenance, pair_units(pairs), overwrite=overwrite or not resume, resume=resume) as table:
-        _measure_all(rig, pairs, detector, table, config, timer, progress)
+        _measure_all(rig, pairs, detector, table, config, timer, progress, prefetch, workers)
         return table.finish()
 
 
-def _measure_all(rig, pairs: list[StereoPair], detector, table: output.ResumableTable | None, config: PipelineConfig, timer: StageTimer, progress: bool):
-    """Measure the pairs not yet in ``table`` (appending each as it is done); without a table, return all rows."""
+class _OnThisThread:
+    """An executor that runs each call at once, on the calling thread (the pipeline without overlap)."""
+
+    def submit(self, fn, *args) -> Future:
+        future = Future()
+        try:
+            future.set_result(fn(*args))
+        except Exception as err:  # raised again by result(), in order, as a thread's would be
+            future.set_exception(err)
+        return future
+
+
+def _executor(workers: int, overlap: bool):
+    return ThreadPoolExecutor(workers) if overlap else contextlib.nullcontext(_OnThisThread())
+
+
+def _measure_all(rig, pairs: list[StereoPair], detector, table: output.ResumableTable | None, config: PipelineConfig, timer: StageTimer,
+                 progress: bool, prefetch: int = 2, workers: int = 1):
+    """Measure the pairs not yet in ``table`` (appending each as it is done, see :class:`_Pipeline`); without a table, return all rows."""
     todo = [p for p in pairs if table is None or not table.done(p.name)]
-    steps = enumerate(todo)
+    bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        steps = tqdm(steps, desc="measure", unit="pair", initial=len(pairs) - len(todo), total=len(pairs))
-    tables = []
-    # The next pair is decoded on a second thread while this one is measured (OpenCV releases the GIL);
-    # "read" is the time spent waiting for it.  A read error surfaces in order, after the pairs before it are written.
-    with ThreadPoolExecutor(1) as reader:
-        pending = reader.submit(read_pair_images, todo[0], rig) if todo else None
-        for index, pair in steps:
-            with timer.stage("read"):
-                image_left, image_right = pending.result()
-            pending = reader.submit(read_pair_images, todo[index + 1], rig) if index + 1 < len(todo) else None
-            rows = _measure_one(rig, pair, image_left, image_right, detector, config, timer)
-            if table is None:
-                tables.append(rows)
-                continue
-            with timer.stage("write"):
-                table.append(pair.name, rows)
+        bar = tqdm(desc="measure", unit="pair", initial=len(pairs) - len(todo), total=len(pairs))
+    pipeline = _Pipeline(rig, detector, table, config, timer, bar)
+    try:
+        pipeline.run(todo, prefetch, workers)
+    finally:
+        if bar is not None:
+            bar.close()
     if table is None:
-        return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+        return pd.concat(pipeline.rows, ignore_index=True) if pipeline.rows else pd.DataFrame()
     return None
 
 
-def _measure_one(rig, pair: StereoPair, image_left, image_right, detector, config: PipelineConfig, timer: StageTimer) -> pd.DataFrame:
-    """Detect, match, refine, filter and triangulate one pair."""
-    with timer.stage("detect"):
-        left, right = detector(pair.name, image_left, image_right, timer, keypoints=config.keypoint_stage)
-    gray = (None, None)
-    if config.template_refinement:
-        with timer.stage("refine"):
-            gray = (to_gray(image_left), to_gray(image_right))
-    table = measure_pair(rig, left, right, *gray, config=config, timer=timer, pair=pair.name)
-    for position, column in enumerate(("session", "clip", "frame", "time_s"), start=1):
-        table.insert(position, column, getattr(pair, column))
-    return table
+class _Pipeline:
+    """Pairs through three overlapping stages: read, detect, measure.
+
+    Reader threads decode the images and letterbox them (``read``,
+    ``preprocess``; OpenCV releases the GIL) up to ``prefetch`` pairs ahead;
+    the calling thread runs the networks (``detect``; onnxruntime releases
+    it); measuring threads match, triangulate and tabulate (JAX releases it)
+    up to ``prefetch`` pairs behind.  Rows are written in the pairs' order,
+    and an error (an unreadable image, say) surfaces in that order too,
+    after the rows of the pairs before it.  ``prefetch wait`` and ``measure
+    wait`` are the calling thread's time waiting for the other stages.
+    """
+
+    def __init__(self, rig, detector, table: output.ResumableTable | None, config: PipelineConfig, timer: StageTimer, bar):
+        self.rig, self.detector, self.table, self.config, self.timer, self.bar = rig, detector, table, config, timer, bar
+        self.prepare = getattr(detector, "prepare", None)  # detectors without it letterbox as they detect
+        self.rows: list[pd.DataFrame] = []  # without a table
+        self.measured: deque = deque()  # (pair name, future rows), in order
+
+    def run(self, todo: list[StereoPair], prefetch: int, workers: int) -> None:
+        depth = max(prefetch, 1)
+        with _executor(workers, prefetch > 0) as reader, _executor(workers, prefetch > 0) as measurer:
+            loading = deque(reader.submit(self.load, pair) for pair in todo[:depth])
+            try:
+                for index, pair in enumerate(todo):
+                    with self.timer.stage("prefetch wait"):
+                        images, options, gray = loading.popleft().result()
+                    if index + depth < len(todo):
+                        loading.append(reader.submit(self.load, todo[index + depth]))
+                    with self.timer.stage("detect"):
+                        detections = self.detector(pair.name, *images, self.timer, keypoints=self.config.keypoint_stage, **options)
+                    self.measured.append((pair.name, measurer.submit(self.measure, pair, detections, gray)))
+                    self.flush(depth)
+            finally:
+                self.flush(0)
+
+    def load(self, pair: StereoPair):
+        """Both images, the detector's prepared input and, for [Te], the grey images."""
+        with self.timer.stage("read"):
+            images = read_pair_images(pair, self.rig)
+        options = {}
+        if self.prepare is not None:
+            with self.timer.stage("preprocess"):
+                options["prepared"] = self.prepare(*images)
+        gray = (None, None)
+        if self.config.template_refinement:
+            with self.timer.stage("refine"):
+                gray = (to_gray(images[0]), to_gray(images[1]))
+        return images, options, gray
+
+    def measure(self, pair: StereoPair, detections, gray) -> pd.DataFrame:
+        rows = measure_pair(self.rig, *detections, *gray, config=self.config, timer=self.timer, pair=pair.name)
+        for position, column in enumerate(("session", "clip", "frame", "time_s"), start=1):
+            rows.insert(position, column, getattr(pair, column))
+        return rows
+
+    def flush(self, limit: int) -> None:
+        """Write the measured pairs in order: those done, and while more than ``limit`` wait, the first (waiting for it)."""
+        while self.measured and (len(self.measured) > limit or self.measured[0][1].done()):
+            name, future = self.measured.popleft()
+            with self.timer.stage("measure wait"):
+                rows = future.result()
+            if self.table is None:
+                self.rows.append(rows)
+            else:
+                with self.timer.stage("write"):
+                    self.table.append(name, rows)
+            if self.bar is not None:
+                self.bar.update(1)

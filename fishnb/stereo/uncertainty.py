@@ -96,6 +96,20 @@ def _uncertain_rig(model, theta, cov_theta, uv_left, uv_right, variances_px2):
     return _propagate(partial(point_at, model), theta, cov_theta, uv_left, uv_right, variances_px2)
 
 
+_LAST_RIG: list = []  # [(rig, its calibration inputs)]: a run measures every pair through one rig
+
+
+def _calibration_of(rig):
+    """``(model, θ, Σ_θ)`` of a rig with a calibration covariance, None without one; kept for the last rig seen
+    (rigs are immutable), as ``θ`` takes eager JAX calls (rotation vectors) that cost more than a pair's propagation."""
+    if _LAST_RIG and _LAST_RIG[0][0] is rig:
+        return _LAST_RIG[0][1]
+    cov_theta = rig_covariance(rig)
+    calibration = None if cov_theta is None else (rig_model(rig), jnp.asarray(rig_parameters(rig)), jnp.asarray(cov_theta))
+    _LAST_RIG[:] = [(rig, calibration)]
+    return calibration
+
+
 def fish_uncertainty(rig, uv_left: np.ndarray, uv_right: np.ndarray, sd_left_px: np.ndarray, sd_right_px: np.ndarray) -> FishUncertainty:
     """:class:`FishUncertainty` of keypoint grids ``(m, k, 2)`` (NaN: missing) with per-axis pixel sds ``(m, k)``.
 
@@ -107,11 +121,11 @@ def fish_uncertainty(rig, uv_left: np.ndarray, uv_right: np.ndarray, sd_left_px:
     left, right = (pad_rows(np.nan_to_num(np.asarray(uv, float)), size) for uv in (uv_left, uv_right))
     # padded before any array operation: an eager jnp call on a new shape compiles (~0.1 s a shape)
     variances = propagation.pixel_variances(*(pad_rows(np.asarray(sd, float), size, fill=1.0) for sd in (sd_left_px, sd_right_px)))
-    cov_theta = rig_covariance(rig)
-    if cov_theta is None:
+    calibration = _calibration_of(rig)
+    if calibration is None:
         result = _exact_rig(rig, left, right, variances)
     else:
-        result = _uncertain_rig(rig_model(rig), jnp.asarray(rig_parameters(rig)), jnp.asarray(cov_theta), left, right, variances)
+        result = _uncertain_rig(*calibration, left, right, variances)
     found = np.isfinite(uv_left).all(axis=-1) & np.isfinite(uv_right).all(axis=-1)
     covariance = np.where(found[..., None, None], np.asarray(result.keypoint_cov_mm2)[:m], np.nan)
     length = propagation.LengthVariance(*(np.asarray(part)[:m] for part in result.length))

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from fishnb import __version__, output
+from fishnb import __version__, compilation_cache, output
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.rig import StereoRig, save_rig
@@ -138,11 +138,13 @@ def _make_folders(out: Path) -> None:
             (out / kind / side).mkdir(parents=True, exist_ok=True)
 
 
-def _image_params(options: SynthOptions) -> list[int]:
+def image_params(options: SynthOptions) -> list[int]:
+    """OpenCV's ``imwrite`` parameters of the dataset's images."""
     if options.image_format == "jpg":
         return [cv2.IMWRITE_JPEG_QUALITY, options.jpeg_quality]
-    # Huffman-only PNG: noisy images gain nothing from LZ77 matching, which costs most of the time.
-    return [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+    # Huffman-only PNG: noisy images gain nothing from LZ77 matching, which costs most of the time.  One row
+    # filter (Average) instead of libpng's per-row choice of five halves the encoding time for files as small.
+    return [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_AVG]
 
 
 def _write_image(path: Path, image: np.ndarray, params: list[int]) -> None:
@@ -282,7 +284,7 @@ class _ClipRenderer:
         self.views = {side: render.make_view(self.rig, side) for side in SIDES}
         self.bank = texture_bank(options.seed, self.rig.left.size[0])
         self.noise = sensor.NoiseBank(options.seed, self.rig.left.size)
-        self.params = _image_params(options)
+        self.params = image_params(options)
 
     def __call__(self, task: tuple[int, int, int]) -> tuple[list, dict]:
         """Render clip ``(session, clip, frames)``: per pair ``(name, truth rows, pair meta)``, and stage timings."""
@@ -348,9 +350,11 @@ def _worker_start():
                 os.environ[key] = value
 
 
-def _start_worker(out, options, rig_json, population, textures) -> None:
+def _start_worker(out, options, rig_json, population, textures, jax_cache) -> None:
     global _WORKER
     cv2.setNumThreads(1)
+    if jax_cache:  # the parent's compilation cache: workers load the geometry compiled once, not compile it each
+        compilation_cache.enable(jax_cache)
     _WORKER = _ClipRenderer(out, options, rig_json, population, writer=None)
     _WORKER.bank.adopt(textures)
 
@@ -434,10 +438,10 @@ def _render_dataset(out: Path, options: SynthOptions, rig: StereoRig | None, siz
                 # Textures are made once here and handed to every worker.
                 textures = texture_bank(options.seed, rig.left.size[0]).fill(SCENES[options.scene].textures).textures()
                 with _worker_start():
-                    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(*setup, textures))
+                    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(*setup, textures, compilation_cache.active()))
                     results = pool.map(_work, _clips(options))
             else:
-                writer = _Writer(_image_params(options))
+                writer = _Writer(image_params(options))
                 results = map(_ClipRenderer(*setup, writer=writer), _clips(options))
             for done, seconds in results:
                 for name, (value, calls) in seconds.items():

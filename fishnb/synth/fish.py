@@ -21,6 +21,7 @@ import numpy as np
 
 from fishnb.keypoints import KEYPOINTS
 from fishnb.synth.keypoints import BODY_FRACTIONS
+from fishnb.synth.vectors import cross
 
 # Body profile of a ricefish, fractions of the total length (mouth -> caudal tip).
 # A flat-topped head with an upturned mouth, the deepest point before mid-body, a slender peduncle.
@@ -76,7 +77,7 @@ class FishLook(NamedTuple):
 
 def lateral_axis(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
     """Unit vector ``up x forward`` (the fish's left side)."""
-    return np.cross(up, forward)
+    return cross(up, forward)
 
 
 def centreline(pose: FishPose, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -262,9 +263,9 @@ def fish_mesh(pose: FishPose) -> FishMesh:
     for sign, centre_e in zip((+1, -1), eye_centres(pose)):
         normal = sign * eye_side + 0.25 * pose.forward + 0.2 * pose.up
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        a_axis = np.cross(normal, pose.up)
+        a_axis = cross(normal, pose.up)
         a_axis /= np.linalg.norm(a_axis, axis=1, keepdims=True)
-        b_axis = np.cross(normal, a_axis)
+        b_axis = cross(normal, a_axis)
         r = EYE_RADIUS * pose.length_mm[:, None, None]
         disc = centre_e[:, None, :] + r * (np.cos(angles)[None, :, None] * a_axis[:, None, :] + np.sin(angles)[None, :, None] * b_axis[:, None, :])
         vertices.append(disc)

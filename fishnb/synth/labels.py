@@ -26,15 +26,15 @@ from fishnb.output import write_text
 N_COLUMNS = 5 + 3 * len(KEYPOINTS)
 
 
-def label_line(box_px, uv_px, state, size) -> str:
-    """One label line from a box ``(x1, y1, x2, y2)``, keypoints ``(5, 2)`` and states ``(5,)`` (0, 1, 2)."""
+def label_line(box_px, uv_px, state, size, digits: int = 6) -> str:
+    """One label line from a box ``(x1, y1, x2, y2)``, keypoints ``(5, 2)`` and states ``(5,)`` (0, 1, 2), ``digits`` decimals."""
     w, h = size
     x1, y1, x2, y2 = box_px
     values = [(x1 + x2) / 2 + 0.5, (y1 + y2) / 2 + 0.5, x2 - x1, y2 - y1]
     values = [values[0] / w, values[1] / h, values[2] / w, values[3] / h]
     for (u, v), s in zip(uv_px, state):
         values += [0.0, 0.0, 0] if s == 0 else [(u + 0.5) / w, (v + 0.5) / h, int(s)]
-    numbers = [f"{x:.6f}" if isinstance(x, float) else str(x) for x in values]
+    numbers = [f"{x:.{digits}f}" if isinstance(x, float) else str(x) for x in values]
     return "0 " + " ".join(numbers)
 
 

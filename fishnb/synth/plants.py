@@ -15,6 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from fishnb.synth.vectors import cross
+
 GREENS = np.array(
     [[0.05, 0.16, 0.03], [0.09, 0.24, 0.05], [0.04, 0.11, 0.03], [0.14, 0.26, 0.06], [0.10, 0.12, 0.03], [0.16, 0.20, 0.05]]
 )
@@ -58,11 +60,11 @@ def _orthogonal(direction, rng):
 def ribbon(base, direction0, length, width, droop, twist, rng, n: int = 12) -> np.ndarray:
     """A ribbon leaf from ``base``: its centreline bends by ``droop`` (rad) and its blade twists by ``twist``."""
     up = np.array([0.0, -1.0, 0.0])
-    bend_axis = _unit(np.cross(direction0, up + 1e-3)) if abs(direction0 @ up) < 0.999 else np.array([1.0, 0, 0])
+    bend_axis = _unit(cross(direction0, up + 1e-3)) if abs(direction0 @ up) < 0.999 else np.array([1.0, 0, 0])
     t = np.linspace(0.0, 1.0, n)[:, None]
-    d = _unit(direction0 * np.cos(droop * t) + np.cross(bend_axis, direction0) * np.sin(droop * t))
+    d = _unit(direction0 * np.cos(droop * t) + cross(bend_axis, direction0) * np.sin(droop * t))
     across0 = _orthogonal(direction0, rng)
-    across = across0 * np.cos(twist * t) + np.cross(d, across0) * np.sin(twist * t)
+    across = across0 * np.cos(twist * t) + cross(d, across0) * np.sin(twist * t)
     across = _unit(across - np.sum(across * d, axis=1, keepdims=True) * d)
     points = base + np.concatenate([np.zeros((1, 3)), np.cumsum(d[1:] * length / (n - 1), axis=0)])
     t = t[:, 0]
@@ -75,12 +77,12 @@ def blades(bases, directions, lengths, widths, rng, n: int = 8) -> np.ndarray:
     """``(m, 2n, 3)`` flat pointed leaf blades from ``bases`` along unit ``directions``, slightly cupped."""
     bases, directions = np.atleast_2d(bases), np.atleast_2d(directions)
     m = len(bases)
-    across = _unit(np.cross(directions, rng.normal(size=(m, 3))))
+    across = _unit(cross(directions, rng.normal(size=(m, 3))))
     t = np.linspace(0.0, 1.0, n)
     half = 0.5 * np.asarray(widths, float).reshape(m, 1) * np.sin(np.pi * t)[None, :] ** 0.8
     half[:, 0] = 0.08 * np.asarray(widths, float).reshape(m)
     lengths = np.asarray(lengths, float).reshape(m, 1)
-    normal = np.cross(directions, across)
+    normal = cross(directions, across)
     curl = rng.uniform(-0.15, 0.15, (m, 1)) * lengths * t[None, :] ** 2
     axis = bases[:, None, :] + (t[None, :] * lengths)[..., None] * directions[:, None, :] + curl[..., None] * normal[:, None, :]
     edge = half[..., None] * across[:, None, :]
@@ -182,7 +184,7 @@ def driftwood(start, direction, length, radius, colour, rng, polygons, albedos, 
     rings = []
     for p, t in zip(points, tangents):
         u = _unit(ref - (ref @ t) * t)
-        v = np.cross(t, u)
+        v = cross(t, u)
         phi = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
         r = radius * rng.uniform(0.85, 1.15)
         rings.append(p + r * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))

@@ -19,6 +19,7 @@ import numpy as np
 from fishnb.synth.fish import N_STATIONS, PUPIL, FishLook, FishMesh, FishPose, fish_mesh, keypoints
 from fishnb.synth.render import Static, View, defocus_sigma_px, haze, newell_normals, to_display
 from fishnb.synth.tank import Tank
+from fishnb.synth.vectors import cross
 
 
 class FishLayer(NamedTuple):
@@ -38,7 +39,7 @@ class FishLayer(NamedTuple):
 
 def _quad_normals(vertices: np.ndarray, quads: np.ndarray) -> np.ndarray:
     v = vertices[quads]
-    n = np.cross(v[:, 2] - v[:, 0], v[:, 3] - v[:, 1])
+    n = cross(v[:, 2] - v[:, 0], v[:, 3] - v[:, 1])
     return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
 
 
@@ -136,25 +137,16 @@ def render_fish(
             continue
         extent = float(np.linalg.norm(hi - lo))
         view_dir = -water_dir[i]
-        patch, front = _rasterise(mesh, i, uv, (x0, y0, x1, y1), extent, view_dir, frame.look, tank, view)
-        silhouette = patch[..., 3].copy()
-        if defocus[i] > 2.0:
-            # A stack blur (triangular, sd = radius / 2.45) costs the same for any radius.
-            patch = cv2.stackBlur(patch, (2 * int(round(2.45 * defocus[i])) + 1,) * 2)
-        elif defocus[i] > 0.3:
-            patch = cv2.GaussianBlur(patch, (0, 0), float(defocus[i]))
         direction = motion / blur if blur > 1e-6 else np.array([1.0, 0.0])
-        if blur > 1.0:
-            patch = cv2.filter2D(patch, -1, _line_kernel(blur, direction), borderType=cv2.BORDER_CONSTANT)
-        patch[static.depth_far[y0:y1, x0:x1] < depth[i]] = 0.0
-        alpha = patch[..., 3:4]
-        region = image[y0:y1, x0:x1].astype(np.float32)
-        region *= 1.0 - alpha
-        if static.vignette is not None:
-            patch[..., :3] *= static.vignette[y0:y1, x0:x1, None]
-        region += patch[..., :3] + 0.5
-        image[y0:y1, x0:x1] = np.clip(region, 0, 255).astype(np.uint8)
-        fish_id_buffer[y0:y1, x0:x1][alpha[..., 0] > 0.5] = order
+        if _beyond(uv, w, h):
+            # Refraction at grazing angles throws fish outside the view thousands of px out, with as long a motion
+            # blur, whose margin alone reaches into the image: nothing of the fish lands in that patch, so it is
+            # not rasterised, blurred (a kernel as long as the blur) and added as zeros; its record stays.
+            silhouette, front = np.zeros((0, 0), np.float32), _quad_normals(mesh.vertices[i], mesh.body_quads) @ view_dir > 0
+        else:
+            patch, front = _rasterise(mesh, i, uv, (x0, y0, x1, y1), extent, view_dir, frame.look, tank, view)
+            silhouette = patch[..., 3].copy()
+            _blur_and_composite(image, fish_id_buffer, static, patch, (x0, y0, x1, y1), float(defocus[i]), blur, direction, depth[i], order)
         layers[i] = FishLayer(
             order=order,
             x0=x0,
@@ -170,6 +162,33 @@ def render_fish(
     if overlay_pending:
         _overlay(image, static)
     return layers
+
+
+def _beyond(uv: np.ndarray, w: int, h: int) -> bool:
+    """Whether projected vertices ``(V, 2)`` lie wholly beyond the image, so that no pixel of it is covered (2 px to spare)."""
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    return bool(hi[0] < -2 or hi[1] < -2 or lo[0] > w + 1 or lo[1] > h + 1)
+
+
+def _blur_and_composite(image, fish_id_buffer, static: Static, patch, box, defocus: float, blur: float, direction, depth_mm: float, order: int) -> None:
+    """Blur a fish's patch by its defocus and motion, cut it where a prop is nearer, and lay it over ``image`` (in place)."""
+    x0, y0, x1, y1 = box
+    if defocus > 2.0:
+        # A stack blur (triangular, sd = radius / 2.45) costs the same for any radius.
+        patch = cv2.stackBlur(patch, (2 * int(round(2.45 * defocus)) + 1,) * 2)
+    elif defocus > 0.3:
+        patch = cv2.GaussianBlur(patch, (0, 0), defocus)
+    if blur > 1.0:
+        patch = cv2.filter2D(patch, -1, _line_kernel(blur, direction), borderType=cv2.BORDER_CONSTANT)
+    patch[static.depth_far[y0:y1, x0:x1] < depth_mm] = 0.0
+    alpha = patch[..., 3:4]
+    region = image[y0:y1, x0:x1].astype(np.float32)
+    region *= 1.0 - alpha
+    if static.vignette is not None:
+        patch[..., :3] *= static.vignette[y0:y1, x0:x1, None]
+    region += patch[..., :3] + 0.5
+    image[y0:y1, x0:x1] = np.clip(region, 0, 255).astype(np.uint8)
+    fish_id_buffer[y0:y1, x0:x1][alpha[..., 0] > 0.5] = order
 
 
 def _overlay(image: np.ndarray, static: Static) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 from fishnb.synth.batch import backproject_rays
 from fishnb.synth.fish import FishPose
 from fishnb.synth.tank import Tank
+from fishnb.synth.vectors import cross
 
 DEPTH_MM = (40.0, 400.0)
 TURN_TAU_S, TURN_SIGMA = 0.8, 0.8  # yaw-rate OU process: time constant (s) and stationary sd (rad/s)
@@ -53,7 +54,7 @@ class Swimmers(NamedTuple):
         tank_up = np.array([0.0, -1.0, 0.0])
         up = tank_up - (f @ tank_up)[:, None] * f
         up /= np.linalg.norm(up, axis=1, keepdims=True)
-        side = np.cross(up, f)
+        side = cross(up, f)
         return np.cos(self.roll)[:, None] * up + np.sin(self.roll)[:, None] * side
 
 

@@ -18,6 +18,7 @@ from fishnb.rig import StereoRig
 from fishnb.synth.batch import backproject_rays
 from fishnb.synth.plants import Props, random_props
 from fishnb.synth.textures import TextureBank
+from fishnb.synth.vectors import cross
 
 
 class Scene(NamedTuple):
@@ -47,10 +48,15 @@ class Scene(NamedTuple):
 # no lens blur, sensor noise or vignetting.
 PLAIN_LIGHTING = {"caustics": 0.0, "haze_per_mm": 0.0, "top_gain": 0.0}
 PLAIN_OPTICS = {"exposure_ms": 0.0, "f_number": float("inf"), "noise_gain": 0.0, "noise_floor": 0.0, "vignetting": 0.0, "psf_sigma_px": 0.0}
+# A tank none of the shipped models saw: green, turbid water (three times the haze of the
+# other scenes), a soft lens and a noisy sensor: blurry, low-contrast fish as in real photographs.
+MURKY_LIGHTING = {"haze_per_mm": 0.004, "haze_rgb": np.array([70.0, 110.0, 60.0])}
+MURKY_OPTICS = {"psf_sigma_px": 1.8, "noise_gain": 0.35}
 SCENES = {
     "noBG": Scene("noBG", ("busy", "gravel", "surface"), white_wall=False, props=True, surface_in_view=0.35, lighting={}, optics={}),
     "wBG": Scene("wBG", ("paper", "gravel", "surface"), white_wall=True, props=True, surface_in_view=0.35, lighting={}, optics={}),
     "plain": Scene("plain", ("flat", "flat", "flat"), white_wall=True, props=False, surface_in_view=0.0, lighting=PLAIN_LIGHTING, optics=PLAIN_OPTICS),
+    "murky": Scene("murky", ("busy", "gravel", "surface"), white_wall=False, props=True, surface_in_view=0.35, lighting=MURKY_LIGHTING, optics=MURKY_OPTICS),
 }
 
 
@@ -81,7 +87,7 @@ def tank_frame(rig: StereoRig) -> TankFrame:
     y = np.asarray(rig.left.R_cam_world, float)[1]
     down = y - (y @ normal) * normal
     down /= np.linalg.norm(down)
-    right = np.cross(down, normal)
+    right = cross(down, normal)
     middle = 0.5 * (np.asarray(rig.left.centre_world, float) + np.asarray(rig.right.centre_world, float))
     origin = middle + (surface - middle @ normal) * normal
     return TankFrame(origin, right, down, normal)
@@ -202,7 +208,8 @@ def random_optics(rng: np.random.Generator, scene: Scene) -> Optics:
 
 
 def random_tank(rng: np.random.Generator, rig: StereoRig, scene_name: str, bank: TextureBank) -> Tank:
-    """A random tank for a scene of :data:`SCENES` (``noBG``: plants and a busy wall; ``wBG``: white paper on the back wall; ``plain``: flat and ideal)."""
+    """A random tank for a scene of :data:`SCENES` (``noBG``: plants and a busy wall; ``wBG``: white paper on the back wall; ``plain``: flat and ideal;
+    ``murky``: turbid green water, a soft lens)."""
     if scene_name not in SCENES:
         raise ValueError(f"scene must be one of {', '.join(SCENES)}, not {scene_name!r}")
     scene = SCENES[scene_name]

@@ -19,7 +19,6 @@ image resolution, per dataset (one per scene):
 
 import numpy as np
 import pandas as pd
-from ultralytics.utils.metrics import ap_per_class
 
 from fishnb.detect import detect
 from fishnb.detect.compare import HEAD_TAIL_MIN, box_iou, head_tail_summary, keypoint_array, match_labelled, quality_confusion
@@ -54,50 +53,61 @@ def greedy_correct(similarity: np.ndarray, thresholds: np.ndarray) -> np.ndarray
     return correct
 
 
-def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, batch_size: int = 2, keypoint_model=None) -> dict:
+def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, batch_size: int = 2, keypoint_model=None,
+                      average_precision: bool = True, progress: bool = False) -> dict:
     """The metrics of the module docstring for ``model`` on ``items`` (a flat dict, JSON-ready).
 
     With ``keypoint_model`` the operating-point metrics (keypoint errors,
     head-tail order) are those of the keypoint stage's keypoints; the mAPs
-    stay the detector's own.
+    stay the detector's own.  ``average_precision=False`` leaves out the
+    mAPs (and the detector run at ``conf = 0.001`` they need).  Besides the
+    metrics per labelled quality, ``_all`` metrics count every labelled
+    fish (the only ones for annotations without quality classes).
     """
     names = [str(i) for i in range(len(items))]
-    table = detect(model, [item.image for item in items], names=names, conf=0.001, batch_size=batch_size)
-    by_image = dict(tuple(table.groupby("image", sort=False)))
-    if keypoint_model is not None:
-        operating = detect(model, [item.image for item in items], names=names, conf=conf, batch_size=batch_size, keypoint_model=keypoint_model)
+    paths = [item.image for item in items]
+    table = detect(model, paths, names=names, conf=0.001, batch_size=batch_size, progress=progress) if average_precision else None
+    if keypoint_model is not None or table is None:
+        operating = detect(model, paths, names=names, conf=conf, batch_size=batch_size, keypoint_model=keypoint_model, progress=progress)
         by_image_operating = dict(tuple(operating.groupby("image", sort=False)))
     else:
-        by_image_operating = {name: rows[rows["score"] >= conf] for name, rows in by_image.items()}
+        by_image_operating = {name: rows[rows["score"] >= conf] for name, rows in table.groupby("image", sort=False)}
+    by_image = dict(tuple(table.groupby("image", sort=False))) if table is not None else {}
     pose_tp, box_tp, scores, matched, duplicates, detections = [], [], [], [], 0, 0
+    empty = (table if table is not None else operating).iloc[:0]
     for i, truth in enumerate(items):
-        predicted = by_image.get(str(i), table.iloc[:0])  # sorted by score within the image
-        boxes = predicted[["x1", "y1", "x2", "y2"]].to_numpy(float)
-        pose_tp.append(greedy_correct(keypoint_similarity(truth, keypoint_array(predicted)), OKS_THRESHOLDS))
-        box_tp.append(greedy_correct(box_iou(truth.boxes_px, boxes), OKS_THRESHOLDS))
-        scores.append(predicted["score"].to_numpy(float))
-        kept = by_image_operating.get(str(i), table.iloc[:0])
+        if table is not None:
+            predicted = by_image.get(str(i), empty)  # sorted by score within the image
+            boxes = predicted[["x1", "y1", "x2", "y2"]].to_numpy(float)
+            pose_tp.append(greedy_correct(keypoint_similarity(truth, keypoint_array(predicted)), OKS_THRESHOLDS))
+            box_tp.append(greedy_correct(box_iou(truth.boxes_px, boxes), OKS_THRESHOLDS))
+            scores.append(predicted["score"].to_numpy(float))
+        kept = by_image_operating.get(str(i), empty)
         labelled = np.where((truth.visibility > 0)[..., None], truth.keypoints_px, np.nan)
         rows = match_labelled(kept, truth.boxes_px, truth.quality, labelled, visible=truth.visibility == 2)
         matched.append(rows)
         duplicates += _duplicates(kept, truth, rows)
         detections += len(kept)
-    matched = pd.concat(matched, ignore_index=True)
+    matched = [rows for rows in matched if len(rows)]
+    matched = pd.concat(matched, ignore_index=True) if matched else pd.DataFrame(columns=["quality_true", "matched", "head_tail_right", "facing"])
     n_true = len(matched)
     summary = {"images": len(items), "fish": n_true, "keypoint_stage": keypoint_model is not None}
     summary.update({f"fish_{q}": int((matched["quality_true"] == q).sum()) for q in QUALITY_CLASSES})
-    for name, tp in (("pose", pose_tp), ("box", box_tp)):
-        ap = _average_precision(np.concatenate(tp), np.concatenate(scores), n_true)
-        summary[f"{name}_map50"], summary[f"{name}_map50_95"] = float(ap[0]), float(ap.mean())
+    if table is not None:
+        for name, tp in (("pose", pose_tp), ("box", box_tp)):
+            ap = _average_precision(np.concatenate(tp), np.concatenate(scores), n_true)
+            summary[f"{name}_map50"], summary[f"{name}_map50_95"] = float(ap[0]), float(ap.mean())
     for q in QUALITY_CLASSES:
         rows = matched[matched["quality_true"] == q]
         summary[f"recall50_{q}"] = float(rows["matched"].mean()) if len(rows) else None
     high_medium = matched[matched["quality_true"].isin(("high", "medium"))]
     summary["recall50_high_medium"] = float(high_medium["matched"].mean()) if len(high_medium) else None
+    summary["recall50_all"] = float(matched["matched"].mean()) if n_true else None
     summary["duplicate_detection_share"] = duplicates / detections if detections else None
     summary.update(_keypoint_summary(matched))
     summary.update(head_tail_summary(matched))
-    if model.has_quality:
+    summary.update({f"{key}_all": value for key, value in head_tail_summary(matched, quality=None).items()})
+    if model.has_quality and (matched["quality_true"] != "").any():
         summary.update(_confusion_summary(quality_confusion(matched)))
     return summary
 
@@ -127,6 +137,8 @@ def head_tail_failures(evaluation: dict, minimum: float = HEAD_TAIL_MIN) -> list
 
 def _average_precision(tp: np.ndarray, scores: np.ndarray, n_true: int) -> np.ndarray:
     """AP per threshold ``(T,)`` with ultralytics' interpolation (one class)."""
+    from ultralytics.utils.metrics import ap_per_class  # the training extra; the operating-point metrics need none
+
     if not len(tp) or not n_true:
         return np.zeros(len(OKS_THRESHOLDS))
     result = ap_per_class(tp, scores, np.zeros(len(scores)), np.zeros(n_true))
@@ -134,17 +146,20 @@ def _average_precision(tp: np.ndarray, scores: np.ndarray, n_true: int) -> np.nd
 
 
 def _keypoint_summary(matched: pd.DataFrame) -> dict:
-    """Median keypoint error (px, full resolution, visible keypoints of matched fish) per labelled quality and keypoint."""
+    """Median keypoint error (px, full resolution, visible keypoints of matched fish) per labelled quality and keypoint,
+    of ``high`` fish and of all."""
     columns = [f"{name}_error_px" for name in KEYPOINTS]
     summary = {}
-    for q in QUALITY_CLASSES:
-        values = matched.loc[matched["quality_true"] == q, columns].to_numpy().ravel()
+    groups = {q: matched[matched["quality_true"] == q] for q in QUALITY_CLASSES} | {"all": matched}
+    for group, rows in groups.items():
+        values = rows[columns].to_numpy(float).ravel() if len(rows) and columns[0] in rows else np.zeros(0)
         values = values[np.isfinite(values)]
-        summary[f"keypoint_error_median_px_{q}"] = float(np.median(values)) if len(values) else None
-    high = matched[matched["quality_true"] == "high"]
-    for name, column in zip(KEYPOINTS, columns):
-        values = high[column].dropna()
-        summary[f"keypoint_error_median_px_high_{name}"] = float(values.median()) if len(values) else None
+        summary[f"keypoint_error_median_px_{group}"] = float(np.median(values)) if len(values) else None
+    for group in ("high", "all"):
+        rows = groups[group]
+        for name, column in zip(KEYPOINTS, columns):
+            values = rows[column].dropna() if column in rows else pd.Series(dtype=float)
+            summary[f"keypoint_error_median_px_{group}_{name}"] = float(values.median()) if len(values) else None
     return summary
 
 

@@ -37,20 +37,24 @@ SCALES = "nsmlx"
 
 
 def onnx_weights(path: Path) -> dict[str, np.ndarray]:
-    """``{module.weight, module.bias: array}`` of every convolution of an ONNX export, named after its torch module.
+    """``{module.weight, module.bias: array}`` of every convolution and linear layer of an ONNX export, named after its torch module.
 
-    Names come from the Conv nodes (``/model.23/cv2.2/cv2.2.2/Conv`` is module
-    ``model.23.cv2.2.2``), not from the initialisers: onnxslim keeps one
-    initialiser for tensors with equal values (e.g. the equal box biases of an
-    untrained head), under one name.
+    Convolutions are named from their nodes (``/model.23/cv2.2/cv2.2.2/Conv``
+    is module ``model.23.cv2.2.2``), not from the initialisers: onnxslim keeps
+    one initialiser for tensors with equal values (e.g. the equal box biases
+    of an untrained head), under one name.  Linear layers (``Gemm`` nodes)
+    keep their initialisers' names.
     """
     model = onnx.load(str(path))
     tensors = {init.name: numpy_helper.to_array(init) for init in model.graph.initializer}
     weights = {}
     for node in model.graph.node:
-        if node.op_type != "Conv" or not node.name.endswith("/Conv"):
+        if node.op_type == "Conv" and node.name.endswith("/Conv"):
+            name = _module_name(node.name)
+        elif node.op_type == "Gemm":
+            name = node.input[1].rsplit(".", 1)[0]
+        else:
             continue
-        name = _module_name(node.name)
         for kind, tensor in zip(("weight", "bias"), node.input[1:3]):
             if tensor in tensors:
                 weights[f"{name}.{kind}"] = tensors[tensor]
@@ -128,38 +132,93 @@ def checkpoints_from_onnx(path: str | Path, out: Path, images: list[np.ndarray])
     return stage1, quality
 
 
-@torch.no_grad()
+def detector_checkpoints(path: str | Path, out: Path, items: list, imgsz: int) -> tuple[Path, Path]:
+    """:func:`checkpoints_from_onnx` with the batch-norm statistics measured on (up to) the first four of ``items``
+    (:class:`fishnb.formats.annotations.LabelledImage`), letterboxed to ``imgsz`` as at inference."""
+    from fishnb.detect.letterbox import fit_batch, to_blob
+    from fishnb.train.dataset import read_colour
+
+    items = items[:4]
+    boxes = fit_batch([item.size for item in items], (imgsz, imgsz), 32)
+    return checkpoints_from_onnx(path, out, list(to_blob([box.apply(read_colour(item)) for box, item in zip(boxes, items)])))
+
+
 def _fit_batch_norms(model, weights: dict, blob: torch.Tensor) -> None:
     """Set every ``Conv`` block's batch norm to reproduce the folded bias, with real statistics (module docstring)."""
     from ultralytics.nn.modules import Conv
 
-    blocks = [(name, module) for name, module in model.named_modules() if isinstance(module, Conv)]
-    for _, block in blocks:  # first the identity: bn(y) = y + bias, which is the exported function
-        bn = block.bn
+    blocks = [(block.conv, block.bn, weights[f"{name}.conv.bias"]) for name, block in model.named_modules() if isinstance(block, Conv)]
+    fit_folded_batch_norms(model, blocks, blob)
+
+
+@torch.no_grad()
+def fit_folded_batch_norms(model: torch.nn.Module, blocks: list, blob: torch.Tensor) -> None:
+    """Make each ``(conv, bn, folded_bias)`` of ``model`` compute ``conv(x) + folded_bias`` in eval mode, with the batch
+    norm's statistics measured on ``blob`` (so that train mode, which uses batch statistics, is close to it too)."""
+    for _, bn, bias in blocks:  # first the identity plus the bias: the exported function
         bn.running_mean.zero_()
         bn.running_var.fill_(1.0 - bn.eps)
         bn.weight.fill_(1.0)
-    for name, block in blocks:
-        block.bn.bias.copy_(torch.from_numpy(weights[f"{name}.conv.bias"].copy()))
+        bn.bias.copy_(torch.from_numpy(np.array(bias, copy=True)))
     stats, hooks = {}, []
-    for name, block in blocks:
-        def record(module, inputs, output, name=name):
+    for k, (conv, _, _) in enumerate(blocks):
+        def record(module, inputs, output, k=k):
             y = output.double()
-            stats[name] = (y.mean(dim=(0, 2, 3)), y.std(dim=(0, 2, 3)))
-        hooks.append(block.conv.register_forward_hook(record))
+            stats[k] = (y.mean(dim=(0, 2, 3)), y.std(dim=(0, 2, 3)))
+        hooks.append(conv.register_forward_hook(record))
     model.eval()
     model(blob.float())
     for hook in hooks:
         hook.remove()
-    for name, block in blocks:
-        mean, std = stats[name]
+    for k, (_, bn, _) in enumerate(blocks):
+        mean, std = stats[k]
         std = std.clamp(min=1e-3)
-        bn = block.bn
         bias = bn.bias.double().clone()
         bn.running_mean.copy_(mean)
         bn.running_var.copy_(std**2 - bn.eps)
         bn.weight.copy_(std)
         bn.bias.copy_(mean + bias)
+
+
+def keypoint_checkpoint_from_onnx(path: str | Path, out: Path, crops: np.ndarray) -> Path:
+    """Write ``out`` (a checkpoint :func:`fishnb.train.keypoint_stage.train_keypoint_net` starts from) that reproduces the
+    exported keypoint stage ``path``; ``crops`` ``(n, H, W, 3)`` uint8 are real fish crops for the batch-norm statistics.
+
+    The export folded each batch norm into the convolution before it (a
+    weight and a bias per ``Conv`` node) and kept the linear layers; the
+    network is rebuilt at the width of its first convolution and each
+    folded bias goes into its batch norm as for the detector.
+    """
+    from fishnb.detect.topdown import crops_blob
+    from fishnb.train.keypoint_net import KeypointNet
+
+    path = Path(path)
+    weights = {name.removeprefix("net."): value for name, value in onnx_weights(path).items()}  # the export wraps the network as .net
+    first = weights.get("stem.0.0.weight")
+    if first is None:
+        raise FishnbInputError(f"{path}: not a fishnb keypoint-stage export (no stem convolution); train one with fishnb train --init scratch")
+    net = KeypointNet(int(first.shape[0]))
+    state, blocks = net.state_dict(), []
+    modules = dict(net.named_modules())
+    for name, module in modules.items():
+        if isinstance(module, (torch.nn.Conv2d, torch.nn.Linear)):
+            for kind in ("weight", "bias"):
+                if getattr(module, kind) is None:
+                    continue
+                source = weights.get(f"{name}.{kind}")
+                if source is None or source.shape != tuple(state[f"{name}.{kind}"].shape):
+                    raise FishnbInputError(f"{path}: no {name}.{kind} of shape {tuple(state[f'{name}.{kind}'].shape)} in the export")
+                state[f"{name}.{kind}"] = torch.from_numpy(source.copy())
+    net.load_state_dict(state)
+    for name, module in modules.items():
+        if isinstance(module, torch.nn.Conv2d) and module.bias is None:
+            parent, _, index = name.rpartition(".")
+            bn = modules[f"{parent}.{int(index) + 1}"]
+            blocks.append((module, bn, weights[f"{name}.bias"]))
+    fit_folded_batch_norms(net, blocks, torch.from_numpy(crops_blob(crops)))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"model": net.state_dict(), "width": int(first.shape[0]), "fishnb_source": str(path)}, out)
+    return out
 
 
 def _plain_pose(head):

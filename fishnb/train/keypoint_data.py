@@ -23,7 +23,7 @@ import numpy as np
 from fishnb.detect.letterbox import PAD_VALUE
 from fishnb.detect.topdown import CROP_SIZE, MARGIN, axis_angles, crop_transforms, pyramid_level
 from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO
-from fishnb.train.dataset import read_dataset
+from fishnb.train.dataset import labelled_images, read_colour
 
 MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
 PATCH_MAX_PX = 512
@@ -38,16 +38,18 @@ def true_axis_angles(boxes_px: np.ndarray, keypoints_px: np.ndarray) -> np.ndarr
     return np.where(ok, np.arctan2(chord[:, 1], chord[:, 0]), angles)
 
 
-def extract_patches(datasets: list[Path], out: Path, crop_size=CROP_SIZE, margin: float = MARGIN, min_keypoints: int = 3, jpeg_quality: int = 95, log=print) -> Path:
+def extract_patches(datasets: list, out: Path, crop_size=CROP_SIZE, margin: float = MARGIN, min_keypoints: int = 3, jpeg_quality: int = 95, log=print) -> Path:
     """Write ``out/patches.bin`` and ``out/index.npz`` for every labelled fish of ``datasets``; returns ``out``.
 
-    Fish with fewer than ``min_keypoints`` keypoints inside the image are left out.
+    ``datasets``: fishnb dataset folders or labelled images
+    (:func:`fishnb.train.dataset.labelled_images`).  Fish with fewer than
+    ``min_keypoints`` keypoints inside the image are left out.
     """
     out.mkdir(parents=True, exist_ok=True)
     records = {key: [] for key in ("offset", "length", "level", "origin", "keypoints", "state", "box", "quality", "image")}
-    images = [(root, item) for root in datasets for item in read_dataset(root)]
+    images = labelled_images(datasets)
     with open(out / "patches.bin", "wb") as blob:
-        for n, (root, item) in enumerate(images):
+        for n, item in enumerate(images):
             inside = (item.visibility > 0) & np.isfinite(item.keypoints_px).all(axis=-1)
             chosen = np.flatnonzero(inside.sum(axis=1) >= min_keypoints)
             if not len(chosen):
@@ -56,7 +58,7 @@ def extract_patches(datasets: list[Path], out: Path, crop_size=CROP_SIZE, margin
             boxes = item.boxes_px[chosen]
             transforms = crop_transforms(boxes, true_axis_angles(boxes, keypoints), crop_size, margin)
             levels = pyramid_level(transforms)
-            pyramid = [cv2.imread(str(item.image), cv2.IMREAD_COLOR)]
+            pyramid = [read_colour(item)]
             for _ in range(int(levels.max())):
                 pyramid.append(cv2.pyrDown(pyramid[-1]))
             diagonal = np.hypot(*crop_size) * np.hypot(transforms[:, 0, 0], transforms[:, 1, 0]) / 2.0**levels
@@ -75,11 +77,11 @@ def extract_patches(datasets: list[Path], out: Path, crop_size=CROP_SIZE, margin
                 records["state"].append(np.where(inside[fish], item.visibility[fish], 0))
                 records["box"].append(boxes[k])
                 records["quality"].append(item.quality[fish])
-                records["image"].append(f"{root.name}/{item.image.parent.name}/{item.image.name}")
+                records["image"].append(str(item.image))
             if (n + 1) % 50 == 0:
                 log(f"keypoint patches: {n + 1}/{len(images)} images, {len(records['offset'])} fish")
     np.savez(out / "index.npz", **{key: np.asarray(value) for key, value in records.items()})
-    (out / "patches.json").write_text(json.dumps({"datasets": [str(d) for d in datasets], "fish": len(records["offset"]), "crop_size": list(crop_size), "margin": margin}) + "\n")
+    (out / "patches.json").write_text(json.dumps({"datasets": [str(d.image if hasattr(d, "image") else d) for d in datasets], "fish": len(records["offset"]), "crop_size": list(crop_size), "margin": margin}) + "\n")
     return out
 
 

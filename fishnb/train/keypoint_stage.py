@@ -18,6 +18,7 @@ epoch with the lowest held-out median error of ``high`` fish.
 """
 
 import json
+import math
 import time
 import warnings
 from pathlib import Path
@@ -27,8 +28,9 @@ import torch
 from torch.nn import functional as F
 
 from fishnb.detect.topdown import CROP_SIZE, MARGIN, METADATA_TOPDOWN, crops_blob, fit_box_margins
+from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
-from fishnb.train.dataset import read_dataset
+from fishnb.train.dataset import labelled_images
 from fishnb.train.keypoint_data import MOUTH, CAUDAL, CropSampler, Jitter, photometric
 from fishnb.train.keypoint_net import ExportWrapper, KeypointNet
 
@@ -101,19 +103,26 @@ def validate(net: KeypointNet, sampler: CropSampler, seed: int = 1, batch: int =
     result = {
         "fish": len(errors),
         "fish_high": int(high.sum()),
-        "median_error_px_high": float(np.nanmedian(errors[high])) if high.any() else None,
-        "median_error_px_all": float(np.nanmedian(errors)),
-        "head_tail_right_high": float(np.nanmean(head_tail[high])) if high.any() else None,
-        "head_tail_right_all": float(np.nanmean(head_tail)),
+        "median_error_px_high": _finite(np.nanmedian, errors[high]),
+        "median_error_px_all": _finite(np.nanmedian, errors),
+        "head_tail_right_high": _finite(np.nanmean, head_tail[high]),
+        "head_tail_right_all": _finite(np.nanmean, head_tail),
         # |error| / sd of a 2D isotropic Gaussian has RMS sqrt(2): report the ratio to it
         "error_over_sd_rms": float(np.sqrt(np.nanmean(z**2)) / np.sqrt(2)),
-        "quality_accuracy": float(np.mean(predicted[quality >= 0] == quality[quality >= 0])),
+        "quality_accuracy": float(np.mean(predicted[quality >= 0] == quality[quality >= 0])) if (quality >= 0).any() else None,
         "quality_low_predicted_low": float(np.mean(predicted[quality == low] == low)) if (quality == low).any() else None,
         "quality_predicted_high_is_low": float(np.mean(quality[predicted == HIGH] == low)) if (predicted == HIGH).any() else None,
     }
     for k, name in enumerate(KEYPOINTS):
-        result[f"median_error_px_high_{name}"] = float(np.nanmedian(errors[high, k])) if high.any() else None
+        result[f"median_error_px_high_{name}"] = _finite(np.nanmedian, errors[high, k])
+        result[f"median_error_px_all_{name}"] = _finite(np.nanmedian, errors[:, k])
     return result
+
+
+def _finite(reduce, values: np.ndarray) -> float | None:
+    """``reduce`` (``np.nanmedian``, ``np.nanmean``) of the finite values, None where there are none."""
+    values = values[np.isfinite(values)]
+    return float(reduce(values)) if values.size else None
 
 
 def _crop_scale(sampler: CropSampler, i: int) -> float:
@@ -126,72 +135,155 @@ def _crop_scale(sampler: CropSampler, i: int) -> float:
     return float(np.hypot(transform[0, 0], transform[1, 0]))
 
 
-def train_keypoint_net(train: Path, val: Path, run: Path, epochs: int = 30, batch: int = 64, lr: float = 3e-3, width: int = 16,
-                       seed: int = 0, minutes: float | None = None, init: Path | None = None, device: str = "cpu", log=print) -> dict:
-    """Train (or continue, from ``run/last.pt``) on ``device`` (``cpu``, ``0`` or ``cuda:0``) and return the history; see the module docstring."""
+def one_cycle(fraction: float, pct_start: float = 0.1, div: float = 25.0, final_div: float = 1e4) -> float:
+    """The learning rate over its peak at ``fraction`` of a run: torch's ``OneCycleLR`` (cosine) as a function of progress.
+
+    From ``1 / div`` up to 1 over the first ``pct_start``, then down to ``1 / (div final_div)``.
+    """
+    if fraction < pct_start:
+        low = 1.0 / div
+        return low + (1.0 - low) * (1.0 - math.cos(math.pi * fraction / pct_start)) / 2.0
+    low = 1.0 / (div * final_div)
+    return low + (1.0 - low) * (1.0 + math.cos(math.pi * min((fraction - pct_start) / (1.0 - pct_start), 1.0))) / 2.0
+
+
+def selection_metric(held_out: CropSampler, select: str | None = None) -> str:
+    """What chooses the best epoch: the median error of the held-out fish of ``select`` (``high`` or ``all``); by default
+    of the ``high`` ones, or of all where none is labelled ``high``."""
+    select = select or ("high" if np.any(held_out.index["quality"] == HIGH) else "all")
+    return f"median_error_px_{select}"
+
+
+def held_out_sampler(folder: Path) -> CropSampler:
+    """Validation crops of held-out patches: boxes and axes jittered a little, as a trained detector's are."""
+    return CropSampler(folder, jitter=Jitter(box_sd=0.04, angle_sd_deg=4.0, angle_outlier_share=0.05))
+
+
+def load_net(checkpoint: Path) -> KeypointNet:
+    """The network of a checkpoint (``best.pt``, ``last.pt``), in eval mode."""
+    saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    net = KeypointNet(saved.get("width", 16))
+    net.load_state_dict(saved["model"])
+    return net.eval()
+
+
+def train_keypoint_net(train: Path, val: Path, run: Path, epochs: int | None = 30, batch: int = 64, lr: float = 3e-3, width: int = 16,
+                       seed: int = 0, minutes: float | None = None, init: Path | None = None, device: str = "cpu", log=print,
+                       round_minutes: float | None = None, freeze_quality: bool = False, on_step=None, select: str | None = None) -> dict:
+    """Train (or continue, from ``run/last.pt``) on ``device`` (``cpu``, ``0`` or ``cuda:0``) and return the history; see the module docstring.
+
+    ``epochs`` with ``minutes``: the schedule runs over the epochs and
+    training stops early at the time.  ``epochs=None``: a wall-clock budget
+    of ``minutes``, the one-cycle schedule follows the time spent
+    (:func:`one_cycle`), an epoch ends after a pass over the fish or
+    ``round_minutes``, and the held-out error before training is epoch 0
+    (so the best checkpoint is never worse than ``init``).
+    ``freeze_quality``: the quality branch keeps its weights (no quality
+    labels).  ``on_step(fraction_done)`` is called after every step.
+    ``select``: see :func:`selection_metric`.
+    """
     device = f"cuda:{device}" if str(device).isdigit() else str(device)
+    if epochs is None and not minutes:
+        raise ValueError("train_keypoint_net needs epochs or minutes")
     torch.manual_seed(seed)
     run.mkdir(parents=True, exist_ok=True)
-    sampler, held_out = CropSampler(train), CropSampler(val, jitter=Jitter(box_sd=0.04, angle_sd_deg=4.0, angle_outlier_share=0.05))
+    sampler, held_out = CropSampler(train), held_out_sampler(val)
+    if not len(sampler) or not len(held_out):
+        raise FishnbInputError(f"the keypoint stage needs labelled fish with at least 3 keypoints in the image, for training and held out "
+                               f"(found {len(sampler)} and {len(held_out)})")
     net = KeypointNet(width).to(device)
     steps_per_epoch = max(len(sampler) // batch, 1)
     weights = quality_weights(sampler).to(device)
-    optimizer = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=lr, total_steps=epochs * steps_per_epoch, pct_start=0.1)
-    state = {"epoch": 0, "history": [], "best": None}
+    metric = selection_metric(held_out, select)
+    if freeze_quality:
+        net.quality.requires_grad_(False)
+    optimizer = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=lr, weight_decay=1e-4)
+    timed = epochs is None
+    scheduler = None if timed else torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=lr, total_steps=epochs * steps_per_epoch, pct_start=0.1)
+    state = {"epoch": 0, "history": [], "best": None, "selection": metric}
     last = run / "last.pt"
     if last.is_file():
         checkpoint = torch.load(last, map_location="cpu", weights_only=False)
         net.load_state_dict(checkpoint["model"])
         optimizer.load_state_dict(checkpoint["optimizer"])
-        scheduler.load_state_dict(checkpoint["scheduler"])
+        if scheduler is not None:
+            scheduler.load_state_dict(checkpoint["scheduler"])
         state = checkpoint["state"]
         log(f"keypoints: continuing {last} after epoch {state['epoch']}")
     elif init is not None:
         net.load_state_dict(torch.load(init, map_location="cpu", weights_only=False)["model"])
     rng = np.random.default_rng([seed, state["epoch"]])
-    deadline = time.monotonic() + 60 * minutes if minutes else None
-    while state["epoch"] < epochs:
+    began = time.monotonic()
+    budget = 60 * minutes if minutes else None
+
+    validation_s = 0.0  # the last validation must end within the budget too: steps stop this much before it
+
+    def spent() -> float:
+        return (time.monotonic() - began) / budget if budget else 0.0
+
+    def over() -> bool:
+        return bool(budget) and time.monotonic() - began >= budget - validation_s
+
+    def finish_epoch(record: dict) -> None:
+        state["history"].append(record)
+        log("keypoints: " + json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items()}))
+        checkpoint = {"model": net.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict() if scheduler else None,
+                      "state": state, "width": width}
+        if state["best"] is None or record[metric] < state["best"][metric]:
+            state["best"] = record
+            torch.save(checkpoint, run / "best.pt")
+        torch.save(checkpoint, run / "last.tmp")
+        (run / "last.tmp").replace(last)
+        (run / "history.json").write_text(json.dumps(state["history"], indent=1) + "\n")
+
+    if timed and not state["history"]:
+        finish_epoch({"epoch": 0, "train_seconds": 0.0, "elapsed_seconds": 0.0, **validate(net, held_out, device=device)})
+        validation_s = time.monotonic() - began
+    while timed or state["epoch"] < epochs:
         net.train()
-        start, totals = time.perf_counter(), {}
+        if freeze_quality:
+            net.quality.eval()
+        start, totals, steps = time.perf_counter(), {}, 0
         order = rng.permutation(len(sampler))
         for step in range(steps_per_epoch):
+            if timed:
+                for group in optimizer.param_groups:
+                    group["lr"] = lr * one_cycle(spent())
             crops, target, states, quality = (t.to(device) for t in batch_of(sampler, order[step * batch : (step + 1) * batch], rng))
             loss, parts = keypoint_loss(net(crops), target, states, quality, weights)
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
             optimizer.step()
-            scheduler.step()
+            if scheduler is not None:
+                scheduler.step()
+            steps += 1
             for key, value in parts.items():
-                totals[key] = totals.get(key, 0.0) + value / steps_per_epoch
+                totals[key] = totals.get(key, 0.0) + value
+            if on_step is not None:
+                on_step(spent())
             if (step + 1) % 50 == 0:
                 log(f"keypoints: epoch {state['epoch'] + 1} step {step + 1}/{steps_per_epoch} loss {loss.item():.3f} ({time.perf_counter() - start:.0f} s)")
-            if deadline and time.monotonic() > deadline:
+            if over() or round_minutes and time.perf_counter() - start > 60 * round_minutes:
                 break
         state["epoch"] += 1
-        record = {"epoch": state["epoch"], **totals, "train_seconds": round(time.perf_counter() - start, 1), **validate(net, held_out, device=device)}
-        state["history"].append(record)
-        log("keypoints: " + json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items()}))
-        checkpoint = {"model": net.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "state": state, "width": width}
-        if state["best"] is None or record["median_error_px_high"] < state["best"]["median_error_px_high"]:
-            state["best"] = record
-            torch.save(checkpoint, run / "best.pt")
-        torch.save(checkpoint, run / "last.tmp")
-        (run / "last.tmp").replace(last)
-        (run / "history.json").write_text(json.dumps(state["history"], indent=1) + "\n")
-        if deadline and time.monotonic() > deadline:
+        record = {"epoch": state["epoch"], **{key: value / steps for key, value in totals.items()}, "train_seconds": round(time.perf_counter() - start, 1),
+                  "elapsed_seconds": round(time.monotonic() - began, 1), **validate(net, held_out, device=device)}
+        finish_epoch(record)
+        if over():
             log("keypoints: time budget reached")
             break
     return state
 
 
-def box_margins_of(datasets: list[Path], minimum: int = 20) -> dict | None:
-    """:func:`fishnb.detect.topdown.fit_box_margins` on the ``high`` fish of labelled datasets whose five keypoints are all
-    visible; None with fewer than ``minimum`` such fish (the model then keeps the detector's boxes)."""
-    high = QUALITY_CLASSES.index("high")
-    fish = [(item.keypoints_px[i], item.boxes_px[i]) for folder in datasets for item in read_dataset(folder)
-            for i in range(len(item)) if item.quality[i] == high and (item.visibility[i] == 2).all()]
+def box_margins_of(datasets: list, minimum: int = 20) -> dict | None:
+    """:func:`fishnb.detect.topdown.fit_box_margins` on the ``high`` fish (all fish, where none has a quality label) of
+    labelled datasets (folders or images) whose five keypoints are all visible; None with fewer than ``minimum`` such
+    fish (the model then keeps the detector's boxes)."""
+    items = labelled_images(datasets)
+    graded = any(bool(np.any(item.quality >= 0)) for item in items)
+    fish = [(item.keypoints_px[i], item.boxes_px[i]) for item in items for i in range(len(item))
+            if (item.quality[i] == HIGH or not graded) and (item.visibility[i] == 2).all()]
     if len(fish) < minimum:
         return None
     return fit_box_margins(np.stack([k for k, _ in fish]), np.stack([b for _, b in fish]))
@@ -202,10 +294,7 @@ def export_keypoint_onnx(checkpoint: Path, out: Path, training: dict | None = No
     factor that makes its standard deviations match held-out errors (``sd_scale``) in its metadata."""
     import onnx
 
-    saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    net = KeypointNet(saved.get("width", 16))
-    net.load_state_dict(saved["model"])
-    net.eval()
+    net = load_net(checkpoint)
     width, height = CROP_SIZE
     out.parent.mkdir(parents=True, exist_ok=True)
     with warnings.catch_warnings():

@@ -26,7 +26,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from fishnb import __version__
@@ -208,13 +207,9 @@ def _stage1_init(args, train_sets: list[Path], run: Path) -> Path | None:
         raise FishnbInputError(f"{init}: no such model file for --init (an ONNX detector or a stage-1 checkpoint .pt)")
     if init.suffix.lower() != ".onnx":
         return init
-    from fishnb.detect.letterbox import fit_batch, to_blob
-    from fishnb.train.from_onnx import checkpoints_from_onnx
+    from fishnb.train.from_onnx import detector_checkpoints
 
-    items = read_dataset(train_sets[0])[:4]
-    images = [cv2.imread(str(item.image), cv2.IMREAD_COLOR) for item in items]
-    boxes = fit_batch([item.size for item in items], (args.imgsz, args.imgsz), 32)
-    stage1, _ = checkpoints_from_onnx(init, run / "init", list(to_blob([b.apply(im) for b, im in zip(boxes, images)])))
+    stage1, _ = detector_checkpoints(init, run / "init", read_dataset(train_sets[0])[:4], args.imgsz)
     return stage1
 
 
@@ -243,38 +238,15 @@ def _init_run(init: Path) -> dict | None:
 
 def _stage2(args, train_sets, stage1_weights: Path, quality_weights: Path, start_weights: Path, log) -> dict:
     """Stage 2; the quality branch starts from ``start_weights`` when ``--init`` was an ONNX detector that had one."""
-    from ultralytics import YOLO
+    from fishnb.train.stage2 import quality_stage
 
-    from fishnb.train.head import attach_quality_head
-    from fishnb.train.stage2 import anchor_quality_counts, cache_features, load_quality_head, save_quality_head, train_quality_head
-
-    start = time.perf_counter()
-    yolo = YOLO(stage1_weights)
-    head = attach_quality_head(yolo.model)
-    if start_weights.is_file():
-        load_quality_head(head, start_weights)
     items = [item for folder in train_sets for item in read_dataset(folder)]
     if args.quality_images and len(items) > args.quality_images:
         chosen = np.random.default_rng(args.seed).choice(len(items), args.quality_images, replace=False)
         items = [items[i] for i in sorted(chosen)]
-    cached = cache_features(yolo.model, items, args.imgsz, device=args.device, log=log)
-    cache_seconds = time.perf_counter() - start
-    history = train_quality_head(
-        head, cached, args.quality_epochs, args.quality_batch, args.quality_lr, seed=args.seed, device=args.device, balance=args.quality_balance, log=log
-    )
-    save_quality_head(head, quality_weights, history)
-    return {
-        "datasets": [str(folder) for folder in train_sets],
-        "images": len(items),
-        "input_size": args.imgsz,
-        "epochs": args.quality_epochs,
-        "class_balanced": args.quality_balance,
-        "foreground_anchors": anchor_quality_counts(cached),
-        "cache_seconds": round(cache_seconds, 1),
-        "seconds": round(time.perf_counter() - start, 1),
-        "final": history[-1] if history else None,
-        "history": history,
-    }
+    result = quality_stage(stage1_weights, quality_weights, items, args.imgsz, args.quality_epochs, args.quality_batch, args.quality_lr,
+                           args.seed, args.device, args.quality_balance, start_weights, log)
+    return {"datasets": [str(folder) for folder in train_sets], **result}
 
 
 def _evaluate(model_path: Path, keypoint_path: Path | None, folders: list[Path], log) -> dict:

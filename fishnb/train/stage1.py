@@ -26,6 +26,7 @@ def train_stage1(
     seed: int = 0,
     resume: bool = False,
     init: Path | None = None,
+    callbacks: dict | None = None,
     **overrides,
 ) -> tuple[Path, float]:
     """Train; returns the path of the best checkpoint and the wall time in seconds.
@@ -35,7 +36,9 @@ def train_stage1(
     default, since ultralytics' warm-up starts the biases at a learning rate
     of 0.1, which throws trained weights away).
     ``overrides`` go to ultralytics' trainer unchanged (e.g. ``close_mosaic``,
-    ``patience``, ``lr0``).  ``resume`` continues ``out/stage1/weights/last.pt``.
+    ``patience``, ``lr0``, ``time``: a budget in hours).  ``resume`` continues
+    ``out/stage1/weights/last.pt``.  ``callbacks``: ``{event: function}`` of
+    ultralytics' trainer (``on_train_batch_end``, ...).
     """
     run = out / "stage1"
     start = time.perf_counter()
@@ -44,6 +47,8 @@ def train_stage1(
         model.train(resume=True)
     else:
         model = YOLO(init if init is not None else f"yolo11{scale}-pose.yaml", task="pose")
+        for event, function in (callbacks or {}).items():
+            model.add_callback(event, function)
         if init is not None:
             overrides.setdefault("warmup_epochs", 0)
         settings = dict(

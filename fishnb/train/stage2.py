@@ -17,7 +17,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from ultralytics.cfg import get_cfg
@@ -25,7 +24,7 @@ from ultralytics.utils.loss import v8DetectionLoss
 
 from fishnb.detect.letterbox import Letterbox, fit_batch, to_blob
 from fishnb.keypoints import QUALITY_CLASSES
-from fishnb.train.dataset import LabelledImage
+from fishnb.train.dataset import LabelledImage, read_colour
 from fishnb.train.head import QualityPose, quality_logits
 
 
@@ -61,7 +60,7 @@ def cache_features(model, items: list[LabelledImage], input_size: int, batch: in
     for first in range(0, len(items), batch):
         chunk = items[first : first + batch]
         boxes = fit_batch([item.size for item in chunk], (input_size, input_size), int(max(model.stride)))
-        images = [box.apply(cv2.imread(str(item.image), cv2.IMREAD_COLOR)) for box, item in zip(boxes, chunk)]
+        images = [box.apply(read_colour(item)) for box, item in zip(boxes, chunk)]
         blob = torch.from_numpy(to_blob(images)).to(device)
         _, preds = model(blob)
         parts = [_targets(item, box, b) for b, (item, box) in enumerate(zip(chunk, boxes))]
@@ -158,3 +157,34 @@ def anchor_quality_counts(cached: list[CachedImage]) -> dict:
     labels = torch.cat([c.quality for c in cached]).numpy()
     counts = np.bincount(labels[labels >= 0], minlength=len(QUALITY_CLASSES))
     return dict(zip(QUALITY_CLASSES, map(int, counts)))
+
+
+def quality_stage(stage1_weights: Path, out: Path, items: list[LabelledImage], input_size: int, epochs: int = 30, batch: int = 16,
+                  lr: float = 1e-3, seed: int = 0, device: str = "cpu", balance: bool = False, start_weights: Path | None = None,
+                  log=print) -> dict:
+    """Stage 2 from a stage-1 checkpoint: attach the quality head (from ``start_weights`` when given), train it on
+    ``items`` and save it to ``out``; returns what the summary reports.  No ``items``: the head is saved as it starts."""
+    from ultralytics import YOLO
+
+    from fishnb.train.head import attach_quality_head
+
+    start = time.perf_counter()
+    yolo = YOLO(stage1_weights)
+    head = attach_quality_head(yolo.model)
+    if start_weights is not None and Path(start_weights).is_file():
+        load_quality_head(head, start_weights)
+    cached = cache_features(yolo.model, items, input_size, device=device, log=log) if items else []
+    cache_seconds = time.perf_counter() - start
+    history = train_quality_head(head, cached, epochs, batch, lr, seed=seed, device=device, balance=balance, log=log) if cached else []
+    save_quality_head(head, out, history)
+    return {
+        "images": len(items),
+        "input_size": input_size,
+        "epochs": epochs if cached else 0,
+        "class_balanced": balance,
+        "foreground_anchors": anchor_quality_counts(cached) if cached else {},
+        "cache_seconds": round(cache_seconds, 1),
+        "seconds": round(time.perf_counter() - start, 1),
+        "final": history[-1] if history else None,
+        "history": history,
+    }

@@ -80,3 +80,64 @@ def summary_markdown(summary: dict) -> str:
                 out += ["", f"Normalised per labelled class (rows sum to 1); counts {evaluation[name]['quality_confusion_counts']}", ""]
                 out += _table(evaluation[name]["quality_confusion_per_labelled"])
     return "\n".join(out) + "\n"
+
+
+def _px(value) -> str:
+    return "–" if value is None else f"{value:.2f} px"
+
+
+def _share(value) -> str:
+    return "–" if value is None else f"{100 * value:.1f} %"
+
+
+def own_summary_lines(summary: dict) -> list[str]:
+    """What a ``fishnb train`` run did and how good its model is on the held-out images, one line per item."""
+    from fishnb.detect.compare import HEAD_TAIL_MIN
+    from fishnb.keypoints import KEYPOINTS
+
+    lines = [f"training: {summary['images']['train']} images ({summary['fish']['train']} fish); held out: {summary['images']['val']} images "
+             f"({summary['fish']['val']} fish), {summary['split']}; from {summary['init']}; budget {summary['budget_seconds'] / 60:.1f} min"]
+    lines += [f"note: {note}" for note in summary["notes"]]
+    detector, keypoints = summary["detector"], summary["keypoints"]
+    last = detector["history"][-1] if detector["history"] else {}
+    recall = last.get("metrics/recall(B)")
+    lines.append(f"detector: {detector['stage1_seconds'] / 60:.1f} min, {detector['epochs']} epochs"
+                 + (f", box recall on held-out crops {recall:.2f} after the last" if recall is not None else ""))
+    quality = detector["quality_stage"]
+    lines.append(f"quality head: trained on {quality['images']} images, {quality['epochs']} epochs" if quality else
+                 "quality stage skipped: the annotations have no quality classes, so the quality heads keep their starting weights "
+                 "(from scratch: untrained; measure's Qu filter then means little)")
+    group = "high" if keypoints["selection"].endswith("high") else "all"
+    start, best = keypoints["history"][0], keypoints["best"]
+    begun = f" (round 0, the starting weights: {_px(start[keypoints['selection']])})" if start["epoch"] == 0 else ""
+    lines.append(f"keypoint stage: {keypoints['seconds'] / 60:.1f} min, {keypoints['rounds']} rounds; best round {best['epoch']}: held-out median error "
+                 f"of {group} fish on labelled boxes {_px(best[keypoints['selection']])}{begun}")
+    held = keypoints["held_out"]
+    lines.append(f"keypoint stage on all {held['fish']} held-out fish, boxes as a detector's: median error {_px(held['median_error_px_all'])}"
+                 + (f" ({_px(held['median_error_px_high'])} for the {held['fish_high']} high ones)" if held["fish_high"] else "")
+                 + f", head-tail order right {_share(held['head_tail_right_all'])}")
+    metrics = summary["evaluation"]
+    lines.append(f"held-out images ({metrics['images']}, detector + keypoint stage, {metrics['seconds'] / 60:.1f} min): "
+                 f"box recall (IoU 0.5) {_share(metrics['recall50_all'])} of {metrics['fish']} fish")
+    per_keypoint = ", ".join(f"{name} {_px(metrics[f'keypoint_error_median_px_all_{name}'])}" for name in KEYPOINTS)
+    lines.append(f"median keypoint error {_px(metrics['keypoint_error_median_px_all'])}: {per_keypoint}")
+    if metrics.get("keypoint_error_median_px_high") is not None:
+        lines.append(f"median keypoint error of high fish {_px(metrics['keypoint_error_median_px_high'])}")
+    share = metrics.get("head_tail_right_all")
+    lines.append(f"head-tail order right: {_share(share)} of {metrics.get('head_tail_fish_all', 0)} matched fish"
+                 + (f" (below {100 * HEAD_TAIL_MIN:.0f} %: train longer or label more fish)" if share is not None and share < HEAD_TAIL_MIN else ""))
+    lines.append(f"learning curves: {summary['model']}/learning_curves.png")
+    return lines
+
+
+def own_summary_markdown(summary: dict) -> str:
+    """``summary.md`` of a model folder written by ``fishnb train``."""
+    out = ["# fishnb train: summary", ""]
+    if summary.get("command"):
+        out += ["```", summary["command"], "```", ""]
+    machine = summary["machine"]
+    out += [f"fishnb {summary['fishnb_version']}, ultralytics {machine['ultralytics']}, torch {machine['torch']}; {machine['cpus']} CPUs "
+            f"({machine['processor']}), {machine['threads']} torch threads, device {machine['device']}", ""]
+    out += [f"- {line}" for line in own_summary_lines(summary)]
+    out += ["", f"Model folder: `{summary['model']}` (`fishnb detect --model {summary['model']}`, `fishnb measure --model {summary['model']}`)."]
+    return "\n".join(out) + "\n"

@@ -1,0 +1,79 @@
+"""Responsiveness of the notebooks' widgets, measured in JupyterLab in headless Chromium.
+
+``widget_update_ms_NAME`` is the median time from the input event (a key on
+a slider's handle, a dropdown choice) until the redrawn figure is decoded in
+the page, for each widget of the notebooks (run with ``FISHNB_FAST=1``, as
+the tests run them); ``widget_update_ms`` is the larger of the refraction
+widget's (01) and the ablation explorer's (05).  Baseline (same run, same
+browser and kernel machinery): ``widget_update_floor_ms``, a widget built by
+the same ``fishnb.widgets.interactive_figure`` that draws a figure of the
+same size with nothing to compute.  Needs Debian's chromium.
+"""
+
+import os
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+import nbformat
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.browser_lab import CHROMIUM, WIDGET_CONTROLS, Control, chromium, jupyter_lab, open_notebook, widget_cells  # noqa: E402
+
+HEADLINE = ("epipolar_explorer", "ablation_explorer")
+FLOOR_CELL = """import ipywidgets
+import matplotlib.pyplot as plt
+
+from fishnb import widgets
+
+
+def draw(n):
+    figure, ax = plt.subplots(figsize=(5.5, 5))
+    ax.plot(range(n))
+    return figure"""
+FLOOR_WIDGET = 'widgets.interactive_figure(draw, {"n": ipywidgets.IntSlider(value=10, min=1, max=50, description="points")})'
+FLOOR_CONTROL = Control("points", "PageUp", "PageDown")
+
+
+def _write_floor_notebook(folder: Path) -> Path:
+    template = nbformat.read(next(iter(sorted(folder.glob("*.ipynb")))), as_version=4)
+    notebook = nbformat.v4.new_notebook(metadata=template.metadata)
+    notebook.cells = [nbformat.v4.new_code_cell(FLOOR_CELL), nbformat.v4.new_code_cell(FLOOR_WIDGET)]
+    path = folder / "widget_floor.ipynb"
+    nbformat.write(notebook, path)
+    return path
+
+
+def _update_times(browser, lab, path: Path, controls: dict, repeats: int) -> dict:
+    """Median update time of each widget of a notebook, after one warm-up move (which may compile)."""
+    times = {}
+    with open_notebook(browser, lab, path) as notebook:
+        if not notebook.run_all(timeout_s=1200):
+            raise RuntimeError(f"{path.name} failed in JupyterLab:\n" + "\n".join(notebook.errors()))
+        for cell in widget_cells(path):
+            shown = notebook.wait_for_widget(cell)
+            if shown is not None:
+                raise RuntimeError(f"{path.name} cell {cell.index}: no widget view:\n{shown}")
+            control = controls[cell.name]
+            notebook.move(cell, control, control.action)
+            samples = [notebook.move(cell, control, action) for _ in range(repeats) for action in (control.back, control.action)]
+            if errors := notebook.errors():
+                raise RuntimeError(f"{path.name}: " + "\n".join(errors))
+            times[cell.name] = statistics.median(samples)
+    return times
+
+
+def run(quick: bool = False) -> dict:
+    if not CHROMIUM.exists():
+        return {"widget_update_skipped": f"{CHROMIUM} is not installed (apt-get install chromium)"}
+    repeats = 2 if quick else 5
+    results = {"widget_load_average_1min": round(os.getloadavg()[0], 2)}
+    with tempfile.TemporaryDirectory() as folder, jupyter_lab(Path(folder) / "lab", Path(folder) / "out") as lab, chromium() as browser:
+        floor = _write_floor_notebook(lab.root / "notebooks")
+        results["widget_update_floor_ms"] = round(_update_times(browser, lab, floor, {"interactive_figure": FLOOR_CONTROL}, repeats)["interactive_figure"], 1)
+        for stem, controls in WIDGET_CONTROLS.items():
+            for name, ms in _update_times(browser, lab, lab.root / "notebooks" / f"{stem}.ipynb", controls, repeats).items():
+                results[f"widget_update_ms_{name}"] = round(ms, 1)
+    results["widget_update_ms"] = max(results[f"widget_update_ms_{name}"] for name in HEADLINE)
+    return results

@@ -1,0 +1,352 @@
+"""Annotation import and export: COCO keypoints, YOLO-pose folders, DeepLabCut CSVs, fishnb datasets, VIAME pre-labels.
+
+Each reader is checked on a hand-written file with known pixels (fishnb's
+convention: 0 is the centre of the first pixel), each writer by reading its
+file back, and every malformed entry must be refused naming the file, the
+entry and the field.  No torch needed.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from fishnb.errors import FishnbInputError
+from fishnb.formats import (
+    LabelledImage,
+    annotation_kind,
+    detections_as_images,
+    parse_keypoint_map,
+    read_annotations,
+    read_viame,
+    write_coco,
+    write_viame_detections,
+    write_yolo,
+)
+from fishnb.keypoints import KEYPOINTS
+from tests.train_cases import toy_dataset
+
+SAMPLE_IMAGE = Path(__file__).parents[1] / "data" / "sample" / "sessions" / "images" / "left" / "s00_c0000_f00.jpg"
+
+
+def _image(path: Path, size=(64, 48), grey: bool = False) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    shape = (size[1], size[0]) if grey else (size[1], size[0], 3)
+    cv2.imwrite(str(path), np.full(shape, 90, np.uint8))
+    return path
+
+
+def _assert_same(a: list[LabelledImage], b: list[LabelledImage], atol: float = 1e-9, scores: bool = True) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.size == y.size and len(x) == len(y)
+        np.testing.assert_allclose(x.boxes_px, y.boxes_px, atol=atol)
+        np.testing.assert_allclose(x.keypoints_px, y.keypoints_px, atol=atol)  # NaN where missing, in both
+        assert x.visibility.tolist() == y.visibility.tolist() and x.quality.tolist() == y.quality.tolist()
+        if scores:
+            assert (x.score is None) == (y.score is None)
+            if x.score is not None:
+                np.testing.assert_allclose(x.score, y.score, atol=atol)
+
+
+@pytest.fixture
+def labelled(tmp_path) -> list[LabelledImage]:
+    """Three images: a colour one with two fish (one with a missing and a hidden keypoint, one without quality),
+    a greyscale one of another size with one fish, and one without fish."""
+    keypoints = np.array([[[10, 20], [14, 18], [25, 12], [24, 28], [40, 21]], [[50, 30], [47, 29], [40, 25], [41, 35], [33, 31]]], float)
+    keypoints[0, 2] = np.nan
+    first = LabelledImage(_image(tmp_path / "pics" / "a.png"), (64, 48), np.array([[8.0, 10, 42, 30], [30.5, 22, 52, 37.25]]), keypoints,
+                          np.array([[2, 2, 0, 1, 2], [2, 2, 2, 2, 2]]), np.array([2, -1]))
+    second = LabelledImage(_image(tmp_path / "pics" / "grey.png", (80, 30), grey=True), (80, 30), np.array([[2.0, 3, 70, 25]]),
+                           np.array([[[5.5, 12], [9, 11], [30, 5], [31, 20], [66, 13]]]), np.full((1, 5), 2), np.array([0]))
+    empty = LabelledImage(_image(tmp_path / "pics" / "empty.jpg"), (64, 48), np.zeros((0, 4)), np.zeros((0, 5, 2)), np.zeros((0, 5), int), np.zeros(0, int))
+    return [first, second, empty]
+
+
+# ---------------------------------------------------------------- COCO
+
+
+def test_coco_round_trip(tmp_path, labelled):
+    (tmp_path / "out").mkdir()
+    path = write_coco(labelled, tmp_path / "out" / "labels.json")
+    back = read_annotations(path)
+    assert back.kind == "coco" and back.has_quality and back.fish == 3 and back.notes == []
+    assert [p.resolve() for p in (item.image for item in back.images)] == [item.image.resolve() for item in labelled]
+    _assert_same(labelled, back.images)
+    document = json.loads(path.read_text())
+    first = document["annotations"][0]
+    assert first["keypoints"][6:9] == [0.0, 0.0, 0] and first["attributes"] == {"quality": "high"}  # missing: v 0, not a zero position
+    assert first["bbox"] == [8.5, 10.5, 34.0, 20.0]  # COCO's corner convention: x + 0.5
+
+
+def test_cvat_export_layout_with_other_keypoint_names(tmp_path):
+    """CVAT's COCO Keypoints export: annotations/*.json beside images/; its names mapped, an extra keypoint left out."""
+    _image(tmp_path / "export" / "images" / "frame_000000.jpg", (100, 80))
+    coco = {
+        "images": [{"id": 5, "file_name": "frame_000000.jpg", "width": 100, "height": 80}],
+        "categories": [{"id": 1, "name": "fish", "keypoints": ["Mouth", "eye", "backfin", "ventral fin", "tail", "gill"]}],
+        "annotations": [{"id": 9, "image_id": 5, "category_id": 1, "bbox": [],
+                         "keypoints": [10.5, 20.5, 2, 0, 0, 0, 30.5, 10.5, 1, 25.5, 30.5, 2, 60.5, 22.5, 2, 18.5, 20.5, 2],
+                         "attributes": {"occluded": False, "quality": "Medium"}},
+                        {"id": 10, "image_id": 5, "category_id": 2, "bbox": [0, 0, 5, 5]}],
+    }
+    path = tmp_path / "export" / "annotations" / "person_keypoints_default.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(coco))
+    with pytest.raises(FishnbInputError, match="no keypoint for fishnb's caudal_fin"):
+        read_annotations(path)
+    back = read_annotations(path, parse_keypoint_map("dorsal_fin=backfin,caudal_fin=tail"))
+    item = back.images[0]
+    assert item.image == tmp_path / "export" / "images" / "frame_000000.jpg" and item.size == (100, 80)
+    np.testing.assert_allclose(item.keypoints_px[0], [[10, 20], [np.nan, np.nan], [30, 10], [25, 30], [60, 22]])
+    assert item.visibility.tolist() == [[2, 0, 1, 2, 2]] and item.quality.tolist() == [1]
+    # no box: one drawn around the keypoints, 10 % of their extent's diagonal beyond them
+    margin = 0.1 * np.hypot(50, 20)
+    np.testing.assert_allclose(item.boxes_px[0], [10 - margin, 10 - margin, 60 + margin, 30 + margin])
+    assert any("gill" in note for note in back.notes) and any("categories without keypoints" in note for note in back.notes)
+    assert any("no box" in note for note in back.notes)
+
+
+def test_coco_images_found_with_images_option(tmp_path):
+    _image(tmp_path / "elsewhere" / "a.jpg")
+    path = tmp_path / "labels.json"
+    path.write_text(json.dumps({"images": [{"id": 1, "file_name": "/data/upload/a.jpg"}], "annotations": [],
+                                "categories": [{"id": 1, "keypoints": list(KEYPOINTS)}]}))
+    with pytest.raises(FishnbInputError, match=r"image 1 \(id 1\), field 'file_name': image '/data/upload/a.jpg' not found .* --images DIR"):
+        read_annotations(path)
+    item = read_annotations(path, images=tmp_path / "elsewhere").images[0]
+    assert item.size == (64, 48) and len(item) == 0  # the size read from the file; no fish
+
+
+GOOD_ANNOTATION = {"id": 7, "image_id": 1, "category_id": 1, "bbox": [1, 1, 10, 10], "keypoints": [5, 5, 2] * 5}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"keypoints": [5, 5, 2] * 4}, r"annotation 1 \(id 7\), field 'keypoints': 12 numbers; its category has 5 keypoints"),
+    ({"keypoints": [5, 5, 3] * 5}, r"annotation 1 \(id 7\), field 'keypoints': visibility 3"),
+    ({"keypoints": [5, "x", 2] * 5}, r"annotation 1 \(id 7\), field 'keypoints': \"x\" is not a finite number"),
+    ({"bbox": [1, 1, 10]}, r"annotation 1 \(id 7\), field 'bbox': \[1, 1, 10\] is not \[x, y, width, height\]"),
+    ({"bbox": [1, 1, -2, 5]}, r"annotation 1 \(id 7\), field 'bbox': width and height must not be negative"),
+    ({"image_id": 3}, r"annotation 1 \(id 7\), field 'image_id': 3 is no image of the file"),
+    ({"attributes": {"quality": "superb"}}, r"annotation 1 \(id 7\), field 'attributes.quality': quality 'superb' is not one of low, medium, high"),
+    ({"attributes": ["quality"]}, r"annotation 1 \(id 7\), field 'attributes': an object"),
+])
+def test_malformed_coco_annotations_are_refused(tmp_path, change, message):
+    _image(tmp_path / "a.png")
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({"images": [{"id": 1, "file_name": "a.png", "width": 64, "height": 48}], "annotations": [{**GOOD_ANNOTATION, **change}],
+                                "categories": [{"id": 1, "name": "fish", "keypoints": list(KEYPOINTS)}]}))
+    with pytest.raises(FishnbInputError, match=message) as caught:
+        read_annotations(path)
+    assert str(path) in str(caught.value)
+
+
+@pytest.mark.parametrize("text, message", [
+    ('{"images": [], "annotations": []', "not valid JSON"),
+    ('{"images": [], "annotations": []}', "no 'categories' list"),
+    ('{"images": [], "annotations": [], "categories": [{"id": 1, "name": "fish"}]}', "no category with 'keypoints'"),
+    ('{"images": [{"id": 1}], "annotations": [], "categories": [{"id": 1, "keypoints": ["mouth", "caudal_fin"]}]}',
+     r"image 1 \(id 1\): an image needs an 'id' and a 'file_name'"),
+    ('{"images": [{"id": 1, "file_name": "a.png"}, {"id": 1, "file_name": "a.png"}], "annotations": [], '
+     '"categories": [{"id": 1, "keypoints": ["mouth", "caudal_fin"]}]}', r"image 2 \(id 1\), field 'id': image id 1 is used twice"),
+])
+def test_malformed_coco_files_are_refused(tmp_path, text, message):
+    _image(tmp_path / "a.png")
+    path = tmp_path / "bad.json"
+    path.write_text(text)
+    with pytest.raises(FishnbInputError, match=message):
+        read_annotations(path)
+
+
+# ---------------------------------------------------------------- YOLO-pose
+
+
+def test_yolo_round_trip_links_the_images(tmp_path, labelled):
+    yaml = write_yolo(labelled, tmp_path / "yolo")
+    back = read_annotations(tmp_path / "yolo")
+    assert back.kind == "yolo" and yaml.name == "dataset.yaml" and back.notes == []
+    assert [item.image.name for item in back.images] == ["a.png", "empty.jpg", "grey.png"]  # read in name order
+    _assert_same([labelled[0], labelled[2], labelled[1]], back.images, atol=1e-6, scores=False)  # 10 decimals of a normalised coordinate
+    assert (tmp_path / "yolo" / "labels" / "a.quality").read_text().splitlines() == ["2 fish0", "-1 fish1"]
+    assert read_annotations(yaml).fish == 3  # the yaml itself names the folder
+
+
+def test_ultralytics_folder_with_unnamed_two_value_keypoints(tmp_path):
+    """kpt_shape [6, 2] without kpt_names: keypoints numbered, mapped by index; 0 0 is missing; a .txt split list."""
+    _image(tmp_path / "ds" / "images" / "train" / "x.jpg", (200, 100))
+    _image(tmp_path / "ds" / "images" / "train" / "none.jpg", (200, 100))
+    (tmp_path / "ds" / "labels" / "train").mkdir(parents=True)
+    values = [0.5, 0.5, 0.4, 0.2] + [0.3025, 0.505, 0, 0, 0.5, 0.405, 0.45, 0.605, 0.6025, 0.505, 0.9, 0.9]
+    (tmp_path / "ds" / "labels" / "train" / "x.txt").write_text("3 " + " ".join(map(str, values)) + "\n")
+    (tmp_path / "ds" / "train.txt").write_text("./images/train/x.jpg\nimages/train/none.jpg\n")
+    (tmp_path / "ds" / "data.yaml").write_text("path: /somewhere/on/their/machine\ntrain: train.txt\nkpt_shape: [6, 2]\nnames: {0: guppy, 3: zebrafish}\n")
+    with pytest.raises(FishnbInputError, match="no keypoint for fishnb's mouth among 0, 1, 2, 3, 4, 5"):
+        read_annotations(tmp_path / "ds")
+    back = read_annotations(tmp_path / "ds", parse_keypoint_map("mouth=0,eye=1,dorsal_fin=2,ventral_fin=3,caudal_fin=4"))
+    first, second = back.images
+    np.testing.assert_allclose(first.boxes_px[0], [59.5, 39.5, 139.5, 59.5])
+    np.testing.assert_allclose(first.keypoints_px[0], [[60, 50], [np.nan, np.nan], [99.5, 40], [89.5, 60], [120, 50]])
+    assert first.visibility.tolist() == [[2, 0, 2, 2, 2]] and first.quality.tolist() == [-1] and len(second) == 0
+    assert any("keypoints left out" in note and "5" in note for note in back.notes)
+
+
+@pytest.mark.parametrize("line, sidecar, message", [
+    ("0 0.5 0.5 0.1", None, r"x\.txt, line 1: 4 columns, a label line with kpt_shape \[5, 3\] has 20"),
+    ("0 0.5 0.5 0.1 0.1 " + " ".join(["0.5 0.5 2"] * 4) + " 0.5 oops 2", None, r"x\.txt, line 1, column 19: 'oops' is not a number"),
+    ("0 0.5 0.5 0.1 0.1 " + " ".join(["0.5 0.5 2"] * 4) + " 0.5 0.5 7", None, r"x\.txt, line 1, column 20: visibility 7"),
+    ("0 0.5 0.5 -0.1 0.1 " + " ".join(["0.5 0.5 2"] * 5), None, r"x\.txt, line 1, columns 4-5: a box of negative size"),
+    ("0 0.5 0.5 0.1 0.1 " + " ".join(["0.5 0.5 2"] * 5), "5 fish0\n", r"x\.quality, line 1, column 1: quality index '5'"),
+    ("0 0.5 0.5 0.1 0.1 " + " ".join(["0.5 0.5 2"] * 5), "1 a\n2 b\n", r"x\.quality: 2 lines but x\.txt has 1"),
+])
+def test_malformed_yolo_labels_are_refused(tmp_path, line, sidecar, message):
+    _image(tmp_path / "ds" / "images" / "x.png")
+    (tmp_path / "ds" / "labels").mkdir(parents=True)
+    (tmp_path / "ds" / "labels" / "x.txt").write_text(line + "\n")
+    if sidecar:
+        (tmp_path / "ds" / "labels" / "x.quality").write_text(sidecar)
+    (tmp_path / "ds" / "dataset.yaml").write_text(f"path: ''\ntrain: images\nkpt_shape: [5, 3]\nkpt_names: {{0: [{', '.join(KEYPOINTS)}]}}\n")
+    with pytest.raises(FishnbInputError, match=message):
+        read_annotations(tmp_path / "ds")
+
+
+def test_fishnb_dataset_reads_as_its_labels(tmp_path, rng):
+    toy = toy_dataset(tmp_path / "toy", rng, pairs=2)
+    back = read_annotations(toy)
+    assert back.kind == "fishnb" and annotation_kind(toy) == "fishnb" and len(back.images) == 4 and back.fish == 12
+    assert [item.image.parent.name for item in back.images] == ["left", "left", "right", "right"]
+    _assert_same(back.images, read_annotations(write_coco(back.images, tmp_path / "toy.json")).images)
+
+
+# ---------------------------------------------------------------- DeepLabCut
+
+
+def _dlc(tmp_path: Path, text: str) -> Path:
+    folder = tmp_path / "project" / "labeled-data" / "tank1"
+    _image(folder / "img001.png", (120, 90))
+    _image(folder / "img002.png", (120, 90))
+    path = folder / "CollectedData_alice.csv"
+    path.write_text(text)
+    return path
+
+
+SINGLE = """scorer,,,alice,alice,alice,alice,alice,alice,alice,alice
+bodyparts,,,snout,snout,eye,eye,tail,tail,ventral_fin,ventral_fin
+coords,,,x,y,x,y,x,y,x,y
+labeled-data,tank1,img001.png,10.5,20,14,19,,,30,25
+labeled-data,tank1,img002.png,,,,,,,,
+"""
+
+
+def test_deeplabcut_single_animal(tmp_path):
+    back = read_annotations(_dlc(tmp_path, SINGLE), parse_keypoint_map("mouth=snout,caudal_fin=tail"))
+    assert back.kind == "deeplabcut" and back.fish == 1
+    first, second = back.images
+    np.testing.assert_allclose(first.keypoints_px[0], [[10.5, 20], [14, 19], [np.nan, np.nan], [30, 25], [np.nan, np.nan]])
+    assert first.visibility.tolist() == [[2, 2, 0, 2, 0]] and first.quality.tolist() == [-1] and first.size == (120, 90)
+    assert len(second) == 0  # a frame without labels: no fish
+    assert any("no dorsal_fin" in note for note in back.notes) and any("no box" in note for note in back.notes)
+
+
+def test_deeplabcut_multi_animal_and_the_old_single_index_column(tmp_path):
+    text = """scorer,alice,alice,alice,alice,alice,alice,alice,alice,alice,alice
+individuals,fish1,fish1,fish1,fish1,fish2,fish2,fish2,fish2,single,single
+bodyparts,mouth,mouth,caudal_fin,caudal_fin,mouth,mouth,caudal_fin,caudal_fin,heater,heater
+coords,x,y,x,y,x,y,x,y,x,y
+labeled-data/tank1/img001.png,1,2,40,2,NaN,NaN,NaN,NaN,100,80
+labeled-data/tank1/img002.png,1,2,40,2,60,50,90,52,100,80
+"""
+    back = read_annotations(_dlc(tmp_path, text))
+    assert [len(item) for item in back.images] == [1, 2]  # fish2 is not in the first frame; 'single' is no fish
+    np.testing.assert_allclose(back.images[1].keypoints_px[1, [0, 4]], [[60, 50], [90, 52]])
+    assert any("unique bodyparts" in note for note in back.notes)
+
+
+@pytest.mark.parametrize("text, message", [
+    (SINGLE.replace("10.5", "ten"), r"line 4, column 4 \(fish, snout, x\): 'ten' is not a number"),
+    (SINGLE.replace("coords,,,x,y,x,y,x,y,x,y\n", ""), "no 'coords' header row"),
+    (SINGLE.replace("coords,,,x,y,x,y,", "coords,,,x,y,x,z,"), r"line 3, column 7: coords 'z'"),
+    (SINGLE.replace("img002", "img001"), r"line 5, column 1: the frame 'labeled-data/tank1/img001.png' is labelled twice"),
+    (SINGLE.replace("img002", "img003"), r"line 5, column 1: image 'labeled-data/tank1/img003.png' not found"),
+])
+def test_malformed_deeplabcut_files_are_refused(tmp_path, text, message):
+    path = _dlc(tmp_path, text)
+    with pytest.raises(FishnbInputError, match=message) as caught:
+        read_annotations(path, parse_keypoint_map("mouth=snout,caudal_fin=tail"))
+    assert str(path) in str(caught.value)
+
+
+# ---------------------------------------------------------------- recognising, keypoint maps
+
+
+def test_unknown_inputs_and_keypoint_maps_are_refused(tmp_path):
+    (tmp_path / "notes.txt").write_text("hello\n")
+    with pytest.raises(FishnbInputError, match="not an annotation file fishnb recognises"):
+        read_annotations(tmp_path / "notes.txt")
+    with pytest.raises(FishnbInputError, match="no such annotation file"):
+        read_annotations(tmp_path / "missing.json")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FishnbInputError, match="without dataset.yaml or images/"):
+        read_annotations(tmp_path / "empty")
+    assert parse_keypoint_map("caudal_fin = tail, mouth=snout") == {"caudal_fin": "tail", "mouth": "snout"}
+    for text, message in (("tail", "not FISHNB=THEIRS"), ("fin=tail", "'fin' is not a fishnb keypoint"), ("mouth=a,mouth=b", "mapped twice")):
+        with pytest.raises(FishnbInputError, match=message):
+            parse_keypoint_map(text)
+
+
+# ---------------------------------------------------------------- pre-labels
+
+
+def _detections(images: list[Path]):
+    import pandas as pd
+
+    rows = []
+    for n, (image, keypoints) in enumerate(zip(images, ([[5, 6], [9, 7], [20, 3], [21, 12], [38, 8]], [[50, 40], [46, 39], [30, 33], [31, 44], [12, 41]]))):
+        row = {"image": str(image), "detection": n, "x1": 3.25, "y1": 1.5, "x2": 40.125, "y2": 14.0, "score": 0.875 - n / 4, "class_name": "fish",
+               "quality": ("high", "unknown")[n], "p_low": 0.1, "p_medium": 0.2, "p_high": 0.7}
+        for k, (name, (u, v)) in enumerate(zip(KEYPOINTS, keypoints)):
+            row.update({f"{name}_u": u + 0.125, f"{name}_v": v, f"{name}_conf": 0.9 if k != 2 else 0.2, f"{name}_sd_px": 1.0})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def test_prelabels_round_trip_through_every_format(tmp_path):
+    images = [_image(tmp_path / "new" / "a.png", (64, 48)), _image(tmp_path / "new" / "b.png", (64, 48)), _image(tmp_path / "new" / "c.png", (64, 48))]
+    table = _detections(images[:2])
+    labelled = detections_as_images(table, images)
+    assert [len(item) for item in labelled] == [1, 1, 0] and labelled[0].visibility.tolist() == [[2, 2, 1, 2, 2]]  # conf 0.2: hidden
+    assert labelled[0].quality.tolist() == [2] and labelled[1].quality.tolist() == [-1] and labelled[0].score.tolist() == [0.875]
+    _assert_same(labelled, read_annotations(write_coco(labelled, tmp_path / "new" / "pre.json")).images)
+    write_yolo(labelled, tmp_path / "yolo")
+    _assert_same(labelled, read_annotations(tmp_path / "yolo").images, atol=1e-6, scores=False)
+    viame = read_viame(write_viame_detections(labelled, tmp_path / "pre.csv"))
+    assert viame["image"].tolist() == ["a.png", "b.png"] and viame["frame"].tolist() == [0, 1] and viame["track"].tolist() == [1, 2]
+    np.testing.assert_allclose(viame[["tl_x", "tl_y", "br_x", "br_y"]].to_numpy(), table[["x1", "y1", "x2", "y2"]].to_numpy(), atol=1e-3)
+    np.testing.assert_allclose(viame[["head_u", "head_v", "tail_u", "tail_v"]].to_numpy(),
+                               table[["mouth_u", "mouth_v", "caudal_fin_u", "caudal_fin_v"]].to_numpy(), atol=1e-3)
+    np.testing.assert_allclose(viame["confidence"], table["score"], atol=1e-4)
+    assert viame["attributes"].tolist() == [{"quality": "high"}, {}]
+
+
+@pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason="no sample images")
+def test_fishnb_detect_writes_prelabels_that_import_as_its_table(tmp_path):
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "fishnb", "detect", str(SAMPLE_IMAGE), *args], capture_output=True, text=True, cwd=tmp_path)
+
+    assert run("--out", "table.csv").returncode == 0
+    import pandas as pd
+
+    table = pd.read_csv(tmp_path / "table.csv")
+    done = run("--format", "coco", "--out", "pre.json")
+    assert done.returncode == 0, done.stderr
+    assert "as coco pre-labels" in done.stdout
+    back = read_annotations(tmp_path / "pre.json").images[0]
+    assert len(back) == len(table) > 0
+    np.testing.assert_allclose(back.boxes_px, table[["x1", "y1", "x2", "y2"]].to_numpy(), atol=1e-4)
+    np.testing.assert_allclose(back.keypoints_px[:, 0], table[["mouth_u", "mouth_v"]].to_numpy(), atol=1e-4)
+    np.testing.assert_allclose(back.score, table["score"], atol=1e-6)
+    refused = run("--format", "yolo", "--out", "pre.json")
+    assert refused.returncode == 2 and "not a folder" in refused.stderr and len(refused.stderr.strip().splitlines()) == 1
