@@ -68,9 +68,10 @@ def calibrated(rig):
 def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = True, quick: bool = False, chunk: int = 11) -> dict:
     """Pairs per second with the shipped models, pipelined (the default) and in order, with a calibrated rig.
 
-    After one warm-up pair per folder (compilation excluded), chunks of
-    ``chunk`` pairs run first in order (``prefetch=0``: the baseline), then
-    pipelined, so that a busy moment of a shared machine hits both alike.
+    After a warm-up pass over each folder (JAX compiles one function per
+    padded shape: compilation excluded), chunks of ``chunk`` pairs run
+    first in order (``prefetch=0``: the baseline), then pipelined, so that a
+    busy moment of a shared machine hits both alike.
     In order nothing runs beside the networks, so their time there is what
     the two networks alone cost (the detector's and, with [Kp], the keypoint
     stage's onnxruntime calls); the non-network share is one minus that over
@@ -86,7 +87,7 @@ def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = 
     for folder in folders:
         rig = calibrated(load_rig(folder / "rig.json"))
         pairs = find_pairs(folder)[: 4 if quick else None]
-        measure_pairs(rig, pairs[:1], detector, config=config, progress=False)
+        measure_pairs(rig, pairs, detector, config=config, progress=False, prefetch=0)  # every padded shape compiled
         for start in range(0, len(pairs), chunk):
             for mode, prefetch in modes.items():
                 begin = time.perf_counter()

@@ -130,6 +130,7 @@ def test_antialiasing_gives_partial_coverage(small_rig):
 # ---------------------------------------------------------------- refractive model
 
 
+@pytest.mark.slow
 def test_block_jacobian_matches_plain_autodiff(small_rig):
     rng = np.random.default_rng(6)
     poses = random_board_poses(small_rig, BOARD, rng, 3, True, (200.0, 400.0))
@@ -159,6 +160,7 @@ def exact_problem(small_rig):
     return poses, rng
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("guess_factor", [None, 0.5, 1.5])
 def test_refractive_fit_recovers_truth(small_rig, exact_problem, guess_factor):
     poses, _ = exact_problem
@@ -179,6 +181,7 @@ def test_refractive_fit_recovers_truth(small_rig, exact_problem, guess_factor):
     assert report["rms_px"]["before_refinement"] > report["rms_px"]["left"]
 
 
+@pytest.mark.slow
 def test_covariance_predicts_the_scatter(small_rig, exact_problem):
     """Refits over independent noise draws scatter as the Gauss-Newton covariance says."""
     poses, _ = exact_problem
@@ -214,6 +217,7 @@ def test_in_air_covariance_is_opencvs(small_rig):
     assert np.all(joint[:9, 9:] == 0)  # the cameras are calibrated apart
 
 
+@pytest.mark.slow
 def test_joint_covariance_counts_the_in_air_intrinsics(small_rig, exact_problem):
     """Refits over independent in-air and water noise scatter as the stacked covariance says; corner noise
     under water alone predicts several times too little."""
@@ -239,6 +243,7 @@ def test_joint_covariance_counts_the_in_air_intrinsics(small_rig, exact_problem)
     assert rms(errors) / rms(water_only) > 2.5
 
 
+@pytest.mark.slow
 def test_robust_loss_ignores_stray_corners(small_rig, exact_problem):
     poses, _ = exact_problem
     uv, seen = exact_corners(small_rig, BOARD, poses, 0.1, np.random.default_rng(12))
@@ -252,6 +257,7 @@ def test_robust_loss_ignores_stray_corners(small_rig, exact_problem):
     assert shift["huber"] < 0.5 * shift["linear"]
 
 
+@pytest.mark.slow
 def test_free_intrinsics_fit_converges(small_rig, exact_problem):
     poses, _ = exact_problem
     uv, seen = exact_corners(small_rig, BOARD, poses, 0.1, np.random.default_rng(15))
@@ -280,6 +286,7 @@ def test_single_depth_is_flagged(small_rig):
 # ---------------------------------------------------------------- whole folder and CLI
 
 
+@pytest.mark.slow
 def test_folder_calibration_recovers_rendered_truth(session, calibrated):
     truth = session.rig
     rig = calibrated.rig

@@ -36,6 +36,7 @@ def test_water_index_scales_depth_not_width(rig):
     assert abs(side_on[0]) < 0.1 * expected
 
 
+@pytest.mark.slow
 def test_standard_error_matches_monte_carlo():
     rig = random_rig(np.random.default_rng(3))
     std = np.array([np.radians(0.05)] * 2 + [0.3] + [np.radians(0.01)] * 3 + [0.2] * 3)

@@ -1,14 +1,12 @@
 """The GPU path of the networks without a GPU: provider choice, I/O binding, the keypoint stage's padded batches, the GPU benchmark."""
 
 import importlib.util
-import json
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 import pytest
 
-from fishnb.detect import model as detector_model
 from fishnb.detect import topdown
 from fishnb.detect.model import default_providers, on_gpu, run_session
 
@@ -28,7 +26,7 @@ class FakeSession:
         return [type("Output", (), {"name": name})() for name in self.output_names]
 
     def run(self, names, feeds):
-        self.calls.append(("run", sorted(feeds)))
+        self.calls.append(("run", {name: array.shape for name, array in feeds.items()}))
         return self._outputs(next(iter(feeds.values())))
 
     def _outputs(self, array):
@@ -67,7 +65,7 @@ def test_a_cuda_provider_is_chosen_when_onnxruntime_gpu_offers_it(monkeypatch, a
 def test_the_cpu_runs_the_session_plainly():
     session = FakeSession(["CPUExecutionProvider"])
     outputs = run_session(session, {"images": np.zeros((2, 3, 4, 4), np.float32)})
-    assert not on_gpu(session) and session.calls == [("run", ["images"])] and outputs[0].shape == (2, 2)
+    assert not on_gpu(session) and session.calls == [("run", {"images": (2, 3, 4, 4)})] and outputs[0].shape == (2, 2)
 
 
 def test_a_gpu_session_goes_through_io_binding_once_per_input_and_output():
@@ -84,7 +82,8 @@ def test_the_keypoint_stage_pads_its_crops_on_a_gpu_only(providers, n, fed):
     model = topdown.KeypointModel(session, Path("fake.onnx"), "crops", topdown.CROP_SIZE, topdown.MARGIN)
     output = topdown.run_keypoint_model(model, np.ones((n, 3, 8, 8), np.float32))
     assert all(len(part) == n for part in output)
-    assert session.calls[0][-1] == (fed, 3, 8, 8) if on_gpu(session) else session.calls == [("run", ["crops"])]
+    fed_shapes = [call[-1] for call in session.calls if call[0] == "input"] or [call[1]["crops"] for call in session.calls if call[0] == "run"]
+    assert fed_shapes == [(fed, 3, 8, 8)]
 
 
 def _gpu_benchmark():
@@ -94,7 +93,6 @@ def _gpu_benchmark():
     return module
 
 
-@pytest.mark.slow
 def test_the_gpu_benchmark_on_a_cpu_says_so_and_writes_no_gpu_key(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(ort, "get_available_providers", lambda: ["CPUExecutionProvider"])
     out = tmp_path / "gpu.json"

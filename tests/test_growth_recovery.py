@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from fishnb.growth import (
     GrowthOptions, MeasurementFilters, MeasurementSimulation, SessionOptions, analyse_growth, check_measurements, measurements_from_truth,
@@ -39,6 +40,7 @@ def test_cohort_growth_is_recovered_within_its_reported_uncertainty():
     assert abs(growth.linear.slope_mm_per_day - true_slope) < 0.1 * true_slope
 
 
+@pytest.mark.slow
 def test_reported_sigmas_cover_the_truth_about_68_percent_of_the_time():
     """Calibration over 12 simulated tanks: 1-sigma intervals of L_inf and k (24 in all) and 2-sigma intervals."""
     z = []

@@ -32,7 +32,6 @@ def test_prefetch_gives_the_rows_of_the_sequential_run_on_the_sample(onnx_detect
     assert {"read", "preprocess", "network", "keypoints network", "match", "uncertainty"} <= set(timer.seconds)
 
 
-@pytest.mark.slow
 def test_prefetch_with_template_refinement_matches_the_sequential_run():
     folder = SAMPLE / "sessions"
     rig, pairs = load_rig(folder / "rig.json"), find_pairs(folder)[:3]

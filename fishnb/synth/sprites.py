@@ -187,7 +187,7 @@ def _blur_and_composite(image, fish_id_buffer, static: Static, patch, box, defoc
     if static.vignette is not None:
         patch[..., :3] *= static.vignette[y0:y1, x0:x1, None]
     region += patch[..., :3] + 0.5
-    image[y0:y1, x0:x1] = np.clip(region, 0, 255).astype(np.uint8)
+    image[y0:y1, x0:x1] = np.clip(region, 0, 255, out=region)  # the assignment truncates to uint8
     fish_id_buffer[y0:y1, x0:x1][alpha[..., 0] > 0.5] = order
 
 
