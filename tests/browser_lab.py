@@ -72,9 +72,12 @@ WIDGET_CONTROLS = {
 }
 
 
-def artifacts_dir() -> Path:
-    """Where the widget screenshots go: ``$FISHNB_ARTIFACTS/browser`` (default ``test-artifacts/browser``)."""
-    return Path(os.environ.get("FISHNB_ARTIFACTS", ROOT / "test-artifacts")) / "browser"
+def artifacts_dir(kind: str = "browser") -> Path:
+    """Where the tests keep what a reader looks at: ``$FISHNB_ARTIFACTS/KIND`` (default ``test-artifacts/KIND``).
+
+    ``browser`` holds the widget screenshots, ``notebooks`` each executed notebook and its HTML rendering.
+    """
+    return Path(os.environ.get("FISHNB_ARTIFACTS", ROOT / "test-artifacts")) / kind
 
 
 def changed_fraction(png_before: bytes, png_after: bytes, level: int = 24) -> float:
@@ -242,6 +245,17 @@ class NotebookPage:
         panel_id = self.page.evaluate(_OPEN, f"notebooks/{path.name}")
         self.cells = self.page.locator(f"[id='{panel_id}'] .jp-Cell")
         self.source = nbformat.read(path, as_version=4)
+
+    def keep_executed(self, folder: Path) -> None:
+        """Save the notebook as the page shows it (outputs included) and keep it in ``folder`` with its HTML rendering."""
+        from nbconvert import HTMLExporter
+
+        self.page.evaluate("() => window.fishnbPanel.context.save()")
+        executed = nbformat.read(self.lab.root / "notebooks" / self.path.name, as_version=4)
+        folder.mkdir(parents=True, exist_ok=True)
+        nbformat.write(executed, folder / self.path.name)
+        html, _ = HTMLExporter().from_notebook_node(executed)
+        (folder / self.path.with_suffix(".html").name).write_text(html, encoding="utf-8")
 
     def close(self) -> None:
         try:

@@ -3,8 +3,10 @@
 Run All in the browser, then: no cell shows an error, every widget cell
 shows its widget (controls and figure), and moving one control of each
 widget draws a different figure.  Screenshots of the widgets go to
-``test-artifacts/browser/`` (``$FISHNB_ARTIFACTS/browser``).  Skipped only
-where Debian's chromium is not installed (``apt-get install chromium``).
+``test-artifacts/browser/``, each executed notebook (saved from the page) and
+its HTML rendering to ``test-artifacts/notebooks/`` (``$FISHNB_ARTIFACTS``
+moves both).  Skipped only where Debian's chromium is not installed
+(``apt-get install chromium``).
 """
 
 import pytest
@@ -38,22 +40,25 @@ def test_notebook_in_jupyterlab(path, lab, browser):
     shots = artifacts_dir()
     shots.mkdir(parents=True, exist_ok=True)
     with open_notebook(browser, lab, path) as notebook:
-        succeeded = notebook.run_all(timeout_s=1200)
-        errors = notebook.errors()
-        assert not errors, f"{path.name}:\n" + "\n\n".join(errors)
-        assert succeeded, f"{path.name}: Run All reported a failed cell but none shows an error\n{lab.log_tail()}"
-        for cell in cells:
-            shown = notebook.wait_for_widget(cell)
-            assert shown is None, f"{path.name} cell {cell.index} ({cell.name}): no widget view; the cell shows:\n{shown}"
-            stem = f"{path.stem}-cell{cell.index:02d}-{cell.name}"
-            (shots / f"{stem}.png").write_bytes(notebook.widget_png(cell))
-            before = notebook.figure_png(cell)
-            control = controls[cell.name]
-            notebook.move(cell, control, control.action)
+        try:
+            succeeded = notebook.run_all(timeout_s=1200)
             errors = notebook.errors()
-            assert not errors, f"{path.name}, after moving {control.label!r} of {cell.name}:\n" + "\n\n".join(errors)
-            after = notebook.figure_png(cell)
-            (shots / f"{stem}-moved.png").write_bytes(notebook.widget_png(cell))
-            changed = changed_fraction(before, after)
-            assert changed >= MIN_CHANGED, (f"{path.name} cell {cell.index} ({cell.name}): moving {control.label!r} ({control.action}) "
-                                            f"changed {changed:.3%} of the figure's pixels, expected >= {MIN_CHANGED:.2%}")
+            assert not errors, f"{path.name}:\n" + "\n\n".join(errors)
+            assert succeeded, f"{path.name}: Run All reported a failed cell but none shows an error\n{lab.log_tail()}"
+            for cell in cells:
+                shown = notebook.wait_for_widget(cell)
+                assert shown is None, f"{path.name} cell {cell.index} ({cell.name}): no widget view; the cell shows:\n{shown}"
+                stem = f"{path.stem}-cell{cell.index:02d}-{cell.name}"
+                (shots / f"{stem}.png").write_bytes(notebook.widget_png(cell))
+                before = notebook.figure_png(cell)
+                control = controls[cell.name]
+                notebook.move(cell, control, control.action)
+                errors = notebook.errors()
+                assert not errors, f"{path.name}, after moving {control.label!r} of {cell.name}:\n" + "\n\n".join(errors)
+                after = notebook.figure_png(cell)
+                (shots / f"{stem}-moved.png").write_bytes(notebook.widget_png(cell))
+                changed = changed_fraction(before, after)
+                assert changed >= MIN_CHANGED, (f"{path.name} cell {cell.index} ({cell.name}): moving {control.label!r} ({control.action}) "
+                                                f"changed {changed:.3%} of the figure's pixels, expected >= {MIN_CHANGED:.2%}")
+        finally:
+            notebook.keep_executed(artifacts_dir("notebooks"))  # also when a check failed: what the reader saw

@@ -1,30 +1,23 @@
-"""Every notebook runs top to bottom on the sample data through a Jupyter kernel, without errors.
+"""The notebooks as shipped, and the kernel they run in.
 
-The cells are executed by nbclient in an ipykernel, as JupyterLab runs them.
-The executed notebook and its HTML rendering are kept under
-``test-artifacts/notebooks/`` (or ``$FISHNB_ARTIFACTS/notebooks/``), so a reader
-can look at the outputs without running anything.
+The notebooks are executed in ``tests/test_browser.py``: JupyterLab runs every
+cell in headless Chromium, as a reader does, and keeps each executed notebook
+and its HTML rendering under ``test-artifacts/notebooks/``.
 
 ipykernel stays below 7 (environment.txt): since 7.0 the kernel writes shell
 replies on the ROUTER socket from another thread, which can swallow the
 socket's wake-up so that the next request is never read and client and kernel
-wait for each other forever (ipython/ipykernel#1554, also #1471).  A test
-below checks the installed version, so the pin cannot slip.
+wait for each other (ipython/ipykernel#1554, also #1471).  A test below checks
+the installed version, so the pin cannot slip.
 """
 
-import os
 from importlib.metadata import version
 from pathlib import Path
 
 import nbformat
 import pytest
-from nbclient import NotebookClient
-from nbconvert import HTMLExporter
 
-ROOT = Path(__file__).parents[1]
-NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-ARTIFACTS = Path(os.environ.get("FISHNB_ARTIFACTS", ROOT / "test-artifacts")) / "notebooks"
-CELL_TIMEOUT_S = 900
+NOTEBOOKS = sorted((Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
 
 
 def test_kernel_without_the_lost_reply():
@@ -32,36 +25,16 @@ def test_kernel_without_the_lost_reply():
     assert major < 7, f"ipykernel {version('ipykernel')} can lose shell replies (ipython/ipykernel#1554): pin ipykernel<7"
 
 
-def _errors(notebook):
-    return [
-        (index, output.get("ename", ""), output.get("evalue", ""))
-        for index, cell in enumerate(notebook.cells)
-        if cell.cell_type == "code"
-        for output in cell.get("outputs", [])
-        if output.get("output_type") == "error"
-    ]
+def test_every_notebook_is_numbered_and_there_are_seven():
+    assert [p.name[:3] for p in NOTEBOOKS] == [f"{i:02d}_" for i in range(1, 8)]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_executes(path, tmp_path, monkeypatch):
-    for name, value in {"FISHNB_FAST": "1", "MPLBACKEND": "Agg", "FISHNB_NOTEBOOK_OUT": str(tmp_path)}.items():
-        monkeypatch.setenv(name, value)  # the kernel inherits this process's environment
+def test_notebook_ships_valid_and_without_outputs(path):
+    """Valid nbformat, code to run, and no stored outputs or execution counts (light, nothing stale shown)."""
     notebook = nbformat.read(path, as_version=4)
-    assert any(cell.cell_type == "code" for cell in notebook.cells), f"{path.name} has no code"
-    client = NotebookClient(
-        notebook,
-        timeout=CELL_TIMEOUT_S,
-        startup_timeout=120,
-        kernel_name="python3",
-        allow_errors=True,
-        resources={"metadata": {"path": str(path.parent)}},
-    )
-    try:
-        client.execute()
-    finally:
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        nbformat.write(notebook, ARTIFACTS / path.name)
-        html, _ = HTMLExporter().from_notebook_node(notebook)
-        (ARTIFACTS / path.with_suffix(".html").name).write_text(html, encoding="utf-8")
-    errors = _errors(notebook)
-    assert not errors, f"{path.name}: " + "; ".join(f"cell {i}: {name}: {value}" for i, name, value in errors)
+    nbformat.validate(notebook)
+    code = [cell for cell in notebook.cells if cell.cell_type == "code"]
+    assert code, f"{path.name} has no code"
+    stale = [index for index, cell in enumerate(notebook.cells) if cell.cell_type == "code" and (cell.outputs or cell.execution_count)]
+    assert not stale, f"{path.name}: cells {stale} carry outputs; clear them before committing (Edit > Clear Outputs of All Cells)"
