@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 
 import fishnb  # noqa: F401  (float64)
-from fishnb.detect.oracle import OracleDetector
 from fishnb.calibration.covariance import PARAMETER_NAMES
+from fishnb.detect.oracle import OracleDetector
 from fishnb.evaluate import read_truth
-from fishnb.rig import load_rig
+from fishnb.formats.rig_file import load_rig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.matching import match
 from fishnb.stereo.pipeline import keypoint_curves

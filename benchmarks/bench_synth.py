@@ -19,6 +19,7 @@ import numpy as np
 
 from fishnb.synth.dataset import SynthOptions, image_params, synthesize, texture_bank
 from fishnb.synth.rig import SENSOR_SIZE
+from fishnb.validate import read_image
 
 
 def _seconds(out: Path, options: SynthOptions, workers: int) -> float:
@@ -41,7 +42,7 @@ def run(quick: bool = False) -> dict:
         results["synth_cold_start_s"] = round(_seconds(out, SynthOptions(pairs=1, seed=1, image_format="jpg"), 1), 3)
         results["synth_pairs_per_s"] = round(_steady_rate(out, pairs, "png", 2), 3)
         results["synth_png_mb_per_image"] = round(np.mean([p.stat().st_size for p in (out / "images" / "left").glob("*.png")]) / 1e6, 2)
-        image = cv2.imread(str(next((out / "images" / "left").glob("*.png"))))
+        image = read_image(next((out / "images" / "left").glob("*.png")))
         texture_bank(1, SENSOR_SIZE[0]).fill()
         results["synth_pairs_per_s_1worker"] = round(_steady_rate(out, pairs, "png", 1), 3)
         results["synth_pairs_per_s_jpg"] = round(_steady_rate(out, pairs, "jpg", 2), 3)

@@ -28,9 +28,9 @@ from pathlib import Path
 import onnxruntime as ort
 
 import fishnb  # noqa: F401  (float64)
+from fishnb.formats.rig_file import load_rig
 from fishnb.output import write_json
 from fishnb.resources import SAMPLE
-from fishnb.rig import load_rig
 from fishnb.stereo.run import OnnxDetector, find_pairs, measure_pairs
 from fishnb.timing import StageTimer
 

@@ -223,7 +223,7 @@ def _run_calibrate(args, timer: StageTimer) -> int:
     from fishnb.calibration.board import Board
     from fishnb.calibration.refractive import Options
     from fishnb.calibration.session import calibrate_folder, summary
-    from fishnb.rig import save_rig
+    from fishnb.formats.rig_file import save_rig
 
     board = Board.parse(args.board, args.square_mm)
     # The output is checked before the calibration's minute of work, not after.
@@ -295,7 +295,7 @@ def _add_synth(sub, common):
 
 
 def _run_synth(args, timer: StageTimer) -> int:
-    from fishnb.rig import load_rig
+    from fishnb.formats.rig_file import load_rig
     from fishnb.synth.dataset import SynthOptions, synthesize
     from fishnb.synth.keypoints import KEYPOINT_SAMPLE_FILES, write_keypoint_sample
     from fishnb.synth.rig import random_rig, scaled_rig
@@ -363,7 +363,8 @@ def _add_growth(sub, common):
 
 def _run_growth(args, timer: StageTimer) -> int:
     from fishnb.growth import GrowthOptions, MeasurementFilters, SessionOptions, TrackOptions, analyse_growth, read_measurements
-    from fishnb.growth.report import OUTPUT_FILES, summary_lines, write_growth_outputs
+    from fishnb.growth.report import OUTPUT_FILES, summary_lines
+    from fishnb.results import write_growth_outputs
 
     options = GrowthOptions(
         filters=MeasurementFilters(
@@ -458,7 +459,7 @@ def _add_measure(sub, common):
 def _run_measure(args, timer: StageTimer) -> int:
     from dataclasses import replace
 
-    from fishnb.rig import load_rig
+    from fishnb.formats.rig_file import load_rig
     from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs
     from fishnb.validate import check_distinct
 
@@ -509,7 +510,8 @@ def _add_ablate(sub, common):
 def _run_ablate(args, timer: StageTimer) -> int:
     import pandas as pd
 
-    from fishnb.evaluate import ablate, ablation_text, detect_dataset, scene_confusion, write_ablation
+    from fishnb.evaluate import ablate, ablation_text, detect_dataset, scene_confusion
+    from fishnb.results import write_ablation
 
     summaries, measurements, confusions = [], [], []
     with _claim(args, args.out, folder=True):

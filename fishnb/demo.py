@@ -14,13 +14,14 @@ from pathlib import Path
 
 import pandas as pd
 
-from fishnb.evaluate import ablate, ablation_text, detect_dataset, read_truth, scene_confusion, true_session_medians, write_ablation
+from fishnb.evaluate import ablate, ablation_text, detect_dataset, read_truth, scene_confusion, true_session_medians
+from fishnb.formats.rig_file import load_rig
 from fishnb.growth import GrowthOptions, analyse_growth, check_measurements, place_in_time
-from fishnb.growth.report import growth_fit_dict, summary_lines, write_growth_outputs
+from fishnb.growth.report import growth_fit_dict, summary_lines
 from fishnb.lengths import measure_lengths, read_keypoints
 from fishnb.output import write_table
 from fishnb.resources import SAMPLE
-from fishnb.rig import load_rig
+from fishnb.results import write_ablation, write_growth_outputs
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.run import OnnxDetector, find_pairs, measure_pairs
 from fishnb.timing import StageTimer

@@ -7,7 +7,8 @@
 * Length RMSE over the measured fish whose pair maps to one fish.
 * Predictions that map to no ground truth are counted.
 * The quality confusion matrix of detections that map to a labelled fish,
-  normalised per predicted class like the paper's Table 1.
+  normalised per predicted class like the paper's Table 1
+  (:func:`fishnb.detect.compare.quality_confusion`, the one definition).
 """
 
 from dataclasses import replace
@@ -17,19 +18,22 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
+from fishnb.detect.compare import map_to_truth, quality_confusion, quality_pairs
 from fishnb.detect.topdown import refine_detections
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import QUALITY_CLASSES
-from fishnb.output import save_figure, write_table
-from fishnb.rig import load_rig
+from fishnb.formats.rig_file import load_rig
+from fishnb.keypoints import QUALITY_CLASSES, quality_names
 from fishnb.stereo.config import PipelineConfig
-from fishnb.stereo.matching import greedy_assignment
 from fishnb.stereo.pipeline import measure_pair
 from fishnb.stereo.refine import to_gray
 from fishnb.stereo.run import find_pairs, read_dataset_meta, read_pair_images
 from fishnb.timing import StageTimer
 
-MAX_CENTRE_PX = 30.0
+__all__ = [
+    "ABLATION_COLUMNS", "DatasetCache", "PairCache", "ablate", "ablation_text", "annotate", "annotate_pair",
+    "detect_dataset", "keypoint_noise_rmse", "read_truth", "run_config", "scene_confusion", "summary",
+    "true_session_medians", "truth_boxes",
+]
 
 
 def truth_boxes(truth: pd.DataFrame, side: str) -> pd.DataFrame:
@@ -37,18 +41,6 @@ def truth_boxes(truth: pd.DataFrame, side: str) -> pd.DataFrame:
     labelled = truth[truth[f"quality_{side}"].fillna("").astype(str) != ""]
     first = labelled.groupby("fish", sort=False).first().reset_index()
     return first[["fish", f"x1_{side}", f"y1_{side}", f"x2_{side}", f"y2_{side}", f"quality_{side}", "length_mm"]]
-
-
-def map_to_truth(boxes_px: np.ndarray, truth_boxes_px: np.ndarray, max_px: float = MAX_CENTRE_PX) -> np.ndarray:
-    """Index of the ground-truth box each predicted box maps to (``-1`` for none), greedy by centre distance."""
-    mapped = np.full(len(boxes_px), -1)
-    if len(boxes_px) == 0 or len(truth_boxes_px) == 0:
-        return mapped
-    centre = lambda b: 0.5 * (b[:, :2] + b[:, 2:])
-    distance = np.linalg.norm(centre(boxes_px)[:, None] - centre(truth_boxes_px)[None], axis=-1)
-    rows, cols = greedy_assignment(np.where(distance <= max_px, distance, np.inf))
-    mapped[rows] = cols
-    return mapped
 
 
 def _box_array(table: pd.DataFrame, side: str) -> np.ndarray:
@@ -96,24 +88,6 @@ def summary(annotated: pd.DataFrame) -> dict:
     }
 
 
-def quality_confusion(detections: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
-    """Normalised confusion (rows: ground truth, columns: predicted; each column sums to 1).
-
-    ``detections`` is a detection table (``image`` column = ``<pair>/<side>``
-    or with ``pair`` and ``side`` columns) with ``x1..y2`` and ``quality``.
-    """
-    counts = pd.DataFrame(0, index=list(QUALITY_CLASSES), columns=list(QUALITY_CLASSES), dtype=float)
-    by_pair = dict(tuple(truth.groupby("pair", sort=False)))
-    for (pair, side), rows in detections.groupby(["pair", "side"], sort=False):
-        gt = truth_boxes(by_pair.get(pair, truth.iloc[:0]), side)
-        mapped = map_to_truth(rows[["x1", "y1", "x2", "y2"]].to_numpy(float), _box_array(gt, side))
-        for predicted, index in zip(rows["quality"], mapped):
-            if index >= 0 and predicted in QUALITY_CLASSES:
-                counts.loc[gt[f"quality_{side}"].iloc[index], predicted] += 1
-    counts.index.name, counts.columns.name = "ground truth", "predicted"
-    return counts / counts.sum(axis=0).replace(0, np.nan)
-
-
 ABLATION_COLUMNS = ("scene", "Kp", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured", "n_matched", "n_unmapped_predictions", "mean_error_mm", "median_abs_error_mm", "n_pairs")
 
 
@@ -122,17 +96,6 @@ def _configs(base, keypoint_stage=(False,)):
     order = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 1)]
     return [replace(base, keypoint_stage=kp, quality_filter=bool(q), template_refinement=bool(t), direction_filter=bool(d))
             for kp in keypoint_stage for q, t, d in order]
-
-
-def detections_to_table(pair: str, side: str, detections) -> pd.DataFrame:
-    """The boxes and predicted quality of one image's detections, for :func:`quality_confusion`."""
-    quality = (
-        np.asarray(QUALITY_CLASSES, dtype=object)[detections.quality_prob.argmax(axis=1)]
-        if detections.quality_prob.shape[1] and len(detections)
-        else np.full(len(detections), "unknown", dtype=object)
-    )
-    table = pd.DataFrame(detections.boxes_px, columns=["x1", "y1", "x2", "y2"])
-    return table.assign(pair=pair, side=side, quality=quality)
 
 
 class PairCache(NamedTuple):
@@ -215,31 +178,21 @@ def ablate(caches: list[DatasetCache], base_config: PipelineConfig | None = None
 
 
 def scene_confusion(cache: DatasetCache) -> pd.DataFrame:
-    """The quality confusion of a cached dataset's detections, with its scene."""
-    return quality_confusion(detection_boxes(cache), cache.truth).assign(scene=cache.scene)
-
-
-def write_ablation(folder: Path, ablation: pd.DataFrame, measurements: pd.DataFrame, confusion: pd.DataFrame) -> None:
-    """``ablation.csv``, ``measurements.csv``, ``quality_confusion.csv`` and the two paper-style table figures."""
-    from fishnb import plotting
-
-    folder.mkdir(parents=True, exist_ok=True)
-    write_table(ablation, folder / "ablation.csv", columns=[c for c in ABLATION_COLUMNS if c in ablation])
-    write_table(measurements, folder / "measurements.csv")
-    write_table(confusion, folder / "quality_confusion.csv", index=True)
-    for value, name in (("bad_match_pct", "bad_matches"), ("rmse_mm", "rmse")):
-        save_figure(plotting.ablation_table(ablation, value), folder / f"ablation_{name}.png", bbox_inches="tight")
+    """The quality confusion of a cached dataset's detections (:func:`fishnb.detect.compare.quality_confusion`,
+    normalised per predicted class like the paper's Table 1), with its scene."""
+    by_pair = dict(tuple(cache.truth.groupby("pair", sort=False)))
+    pairs = []
+    for p in cache.pairs:
+        for side in ("left", "right"):
+            gt, found = truth_boxes(by_pair.get(p.name, cache.truth.iloc[:0]), side), getattr(p, side)
+            pairs.append(quality_pairs(found.boxes_px, quality_names(found.quality_prob), _box_array(gt, side), gt[f"quality_{side}"].to_numpy(object)))
+    return quality_confusion(pd.concat(pairs, ignore_index=True)).per_predicted.assign(scene=cache.scene)
 
 
 def ablation_text(ablation: pd.DataFrame) -> str:
     """The headline columns of an ablation table, for printing."""
     with pd.option_context("display.width", 140):
         return ablation[[c for c in ("scene", "Kp", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured") if c in ablation]].round(2).to_string(index=False)
-
-
-def detection_boxes(cache: DatasetCache) -> pd.DataFrame:
-    """Boxes and predicted quality of every detection of a cached dataset (for :func:`quality_confusion`)."""
-    return pd.concat([detections_to_table(p.name, side, getattr(p, side)) for p in cache.pairs for side in ("left", "right")], ignore_index=True)
 
 
 def read_truth(path) -> pd.DataFrame:

@@ -16,13 +16,18 @@ import numpy as np
 import pandas as pd
 
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO
+from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, fish_length
 from fishnb.stereo.uncertainty import fish_uncertainty, uncertainty_columns
+
+__all__ = [
+    "DEFAULT_KEYPOINT_SD_PX", "SD_COLUMN", "check_keypoints", "keypoint_grid", "length_errors_by_depth", "measure_lengths",
+    "read_keypoints",
+]
+
 
 PIXEL_COLUMNS = ("u_left", "v_left", "u_right", "v_right")
 REQUIRED_COLUMNS = ("fish", "keypoint", *PIXEL_COLUMNS)
 SD_COLUMN = "sd_px"  # optional
-MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
 # Hand-digitised or tool-made keypoints without a stated uncertainty: about a
 # pixel, the usual precision of a careful click on a sharp landmark.
 DEFAULT_KEYPOINT_SD_PX = 1.0
@@ -143,7 +148,7 @@ def _fish_row(fish, points, errors, valid, seen) -> dict:
     if reasons:
         row.update(length_mm=np.nan, reason="; ".join(reasons))
     else:
-        row.update(length_mm=float(np.linalg.norm(points[MOUTH] - points[CAUDAL])), reason="")
+        row.update(length_mm=float(fish_length(points)), reason="")
     return row
 
 

@@ -13,6 +13,8 @@ import matplotlib.pyplot as plt
 
 from fishnb.resources import DATA
 
+__all__ = ["NotebookSetup", "setup"]
+
 
 @dataclass(frozen=True)
 class NotebookSetup:

@@ -1,4 +1,4 @@
-"""StereoRig: two cameras and their flat port(s), with the ``rig.json`` file format.
+"""StereoRig: two cameras and their flat port(s), and the ``rig.json`` object it is stored as.
 
 The file format is the one in the project's design notes::
 
@@ -9,16 +9,16 @@ The file format is the one in the project's design notes::
               "n_air": 1.0, "n_glass": 1.5, "n_water": 1.333}}
 
 The world frame is the left camera's frame.  Keys fishnb does not know are
-kept and written back on save.  OpenCV stereo calibrations (FileStorage YAML
-or XML with ``M1 D1 M2 D2 R T``) are read and written by
-:mod:`fishnb.formats.opencv` (``fishnb.rig.load_opencv`` still names the reader).
+kept and written back on save.  Files are read and written at the edge,
+:mod:`fishnb.formats.rig_file` (``rig.json``; OpenCV stereo calibrations by
+:mod:`fishnb.formats.opencv`): this module holds the rig and its JSON object
+(:func:`rig_from_dict`, :func:`rig_to_dict`).
 """
 
 import json
 import math
 import warnings
 from collections.abc import Mapping
-from pathlib import Path
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -282,22 +282,6 @@ def rig_from_dict(data: Mapping, where: str = "rig") -> StereoRig:
     return rig
 
 
-def load_rig(path: str | Path) -> StereoRig:
-    """Read a ``rig.json`` (or an OpenCV calibration, see :func:`load_opencv`, by its suffix)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FishnbInputError(f"{path}: no such rig file")
-    if path.suffix.lower() in (".yml", ".yaml", ".xml"):
-        from fishnb.formats.opencv import load_opencv
-
-        return load_opencv(path)
-    try:
-        data = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise FishnbInputError(f"{path}: not valid JSON ({err})") from None
-    return rig_from_dict(data, str(path))
-
-
 def _list(array) -> list:
     return np.asarray(array, dtype=float).tolist()
 
@@ -329,23 +313,3 @@ def rig_to_dict(rig: StereoRig) -> dict:
     if rig.port_left is None and rig.port_right is not None:
         data.pop("port", None)
     return {**data, **extra}
-
-
-def save_rig(rig: StereoRig, path: str | Path) -> None:
-    """Write ``rig.json`` (full float precision, extra keys preserved), atomically."""
-    from fishnb.output import write_json
-
-    write_json(path, rig_to_dict(rig))
-
-
-# ---------------------------------------------------------------- OpenCV
-
-
-def __getattr__(name):
-    # load_opencv lives with the other formats (fishnb.formats.opencv), which
-    # import this module; importing it lazily keeps fishnb.rig.load_opencv.
-    if name == "load_opencv":
-        from fishnb.formats.opencv import load_opencv
-
-        return load_opencv
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -135,6 +135,22 @@ def _native_messages():
                 print("\n".join(passed), file=sys.stderr)
 
 
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")  # the image files fishnb reads from a folder
+
+
+def image_files(folder) -> list[Path]:
+    """The image files (:data:`IMAGE_SUFFIXES`, any case) directly in ``folder``, sorted."""
+    return sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def image_size(path) -> tuple[int, int]:
+    """``(width, height)`` of an image file (greyscale or colour, any depth), read through :func:`read_image`."""
+    import cv2
+
+    image = read_image(path, cv2.IMREAD_UNCHANGED)
+    return image.shape[1], image.shape[0]
+
+
 def read_image(path, flags=None) -> np.ndarray:
     """Decode an image file completely, or refuse it: a truncated or damaged PNG/JPEG is an error, not a partial picture.
 

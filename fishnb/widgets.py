@@ -92,7 +92,7 @@ def epipolar_explorer(rig, uv_left, depth_range_mm=(20.0, 1000.0)) -> widgets.VB
         "tilt_x_deg": widgets.FloatSlider(value=0.0, min=-20.0, max=20.0, step=0.5, description="tilt x deg"),
         "tilt_y_deg": widgets.FloatSlider(value=0.0, min=-20.0, max=20.0, step=0.5, description="tilt y deg"),
     }
-    figure = plotting.epipolar_curves(rig, uv_left, depth_range_mm, colours=["0.75"] * len(uv_left))
+    figure = plotting.plot_epipolar_curves(rig, uv_left, depth_range_mm, colours=["0.75"] * len(uv_left))
     plt.close(figure)  # shown by the widget only
     ax, canvas = figure.axes[0], _agg_canvas(figure)
     canvas.draw()
@@ -104,7 +104,7 @@ def epipolar_explorer(rig, uv_left, depth_range_mm=(20.0, 1000.0)) -> widgets.VB
         for artist in moved_artists:
             artist.remove()
         before = set(ax.get_children())
-        plotting.epipolar_curves(moved, uv_left, depth_range_mm, ax=ax)
+        plotting.plot_epipolar_curves(moved, uv_left, depth_range_mm, ax=ax)
         moved_artists[:] = sorted((artist for artist in ax.get_children() if artist not in before), key=lambda artist: artist.get_zorder())
         canvas.restore_region(reference)
         for artist in moved_artists:
@@ -146,7 +146,7 @@ def length_bias_explorer(rig, depths_mm=None, lateral=None, fish_length_mm: floa
             distance_error_mm=distance_error_mm, normal_error_deg=normal_error_deg, n_water=n_water,
         )
         title = f"{fish_length_mm:.0f} mm fish measured with n_water = {n_water:.4f} (rig: {float(rig.port.n_water):.4f})"
-        return plotting.length_map(result, "bias_pct", title)
+        return plotting.plot_length_map(result, "bias_pct", title)
 
     return interactive_figure(draw, controls)
 
@@ -171,7 +171,7 @@ def error_budget_explorer(rig, covariance, depths_mm=None, n_shots: int = 15, fi
 
     def draw(keypoint_sd_px, shots, length_mm):
         budget = sensitivity.error_budget(rig, covariance, depths_mm, keypoint_sd_px, length_mm, calibration_scale=n_shots / shots)
-        return plotting.length_error_budget(budget)
+        return plotting.plot_length_error_budget(budget)
 
     return interactive_figure(draw, controls)
 
@@ -214,10 +214,10 @@ def ablation_explorer(caches) -> widgets.VBox:
             measured[unfiltered] = pd.concat([run_config(cache, unfiltered) for cache in caches], ignore_index=True)
         rows, title = _filtered(measured[unfiltered], config), f"components: {config.components}"
         if figure is None:
-            figure = plotting.measured_vs_true(rows, title)
+            figure = plotting.plot_measured_vs_true(rows, title)
         else:
             figure.axes[0].cla()
-            plotting.measured_vs_true(rows, title, ax=figure.axes[0])
+            plotting.plot_measured_vs_true(rows, title, ax=figure.axes[0])
         return figure
 
     return interactive_figure(draw, controls)
@@ -232,7 +232,7 @@ def _unfiltered(config):
     """
     if config.template_refinement:
         return replace(config, min_axis_angle_deg=0.0, max_reprojection_px=None)
-    return replace(config, quality_filter=False, direction_filter=False, max_reprojection_px=None, keep_quality=(), min_aspect=0.0, min_axis_angle_deg=0.0)
+    return replace(config, quality_filter=False, direction_filter=False, max_reprojection_px=None, min_aspect=0.0, min_axis_angle_deg=0.0)
 
 
 def _filtered(rows, config):
@@ -243,7 +243,7 @@ def _filtered(rows, config):
 
     measurable = rows["length_raw_mm"].notna().to_numpy()
     reasons = drop_reasons(rows["quality_left"].to_numpy(), rows["quality_right"].to_numpy(), rows["box_aspect_left"].to_numpy(),
-                           rows["box_aspect_right"].to_numpy(), rows["direction_angle_deg"].to_numpy(), measurable, config,
+                           rows["box_aspect_right"].to_numpy(), rows["direction_angle_deg"].to_numpy(), measurable, config.filters,
                            rows["reprojection_px"].to_numpy())
     kept = np.array([reason == "" for reason in reasons], bool)
     return rows.assign(status=np.where(kept, "measured", "dropped"), reason=reasons, components=config.components,

@@ -5,9 +5,14 @@ import matplotlib
 import numpy as np
 import pytest
 from hypothesis import settings
+from jaxtyping import install_import_hook
 
-import fishnb  # noqa: F401  (turns on float64 before any test builds an array)
-from fishnb import compilation_cache
+# The shapes in the annotations (jaxtyping) are checked at run time, by beartype, in every function of these modules:
+# the hook rewrites them as they are imported, so it comes before anything imports them.
+install_import_hook(["fishnb.geometry", "fishnb.calibration.refractive"], "beartype.beartype")
+
+import fishnb  # noqa: E402, F401  (turns on float64 before any test builds an array)
+from fishnb import compilation_cache  # noqa: E402
 
 matplotlib.use("Agg")
 os.environ.setdefault("FISHNB_FAST", "1")

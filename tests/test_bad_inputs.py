@@ -20,7 +20,8 @@ import pytest
 
 from fishnb.cli import main
 from fishnb.detect.letterbox import Letterbox
-from fishnb.rig import load_rig, rig_to_dict
+from fishnb.formats.rig_file import load_rig
+from fishnb.rig import rig_to_dict
 from fishnb.synth.dataset import SynthOptions, synthesize
 from fishnb.synth.keypoints import write_keypoint_sample
 from fishnb.synth.rig import paper_rig

@@ -23,8 +23,8 @@ from fishnb.calibration.pinhole import calibrate_in_air
 from fishnb.calibration.session import calibrate_folder, calibrate_water, summary
 from fishnb.cli import main
 from fishnb.errors import FishnbInputError
+from fishnb.formats.rig_file import load_rig
 from fishnb.geometry.port import project
-from fishnb.rig import load_rig
 from fishnb.synth.checkerboard import ShotStyle, pixel_rays, random_board_poses, render_board, write_calibration_folder
 from fishnb.synth.rig import random_rig, scaled_rig
 

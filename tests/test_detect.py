@@ -257,7 +257,7 @@ def test_overlay_figure(onnx_model):
 
 
 def test_matching_and_quality_confusion():
-    from fishnb.detect.compare import box_iou, match_boxes, match_labelled, quality_confusion
+    from fishnb.detect.compare import box_iou, match_boxes, match_labelled, quality_confusion, quality_labels, quality_pairs
 
     a = np.array([[0, 0, 10, 10], [20, 20, 30, 30]], float)
     b = np.array([[0, 0, 10, 5], [100, 100, 110, 110]], float)
@@ -275,10 +275,26 @@ def test_matching_and_quality_confusion():
     matched = match_labelled(pd.DataFrame(rows), truth_boxes, np.array([0, 0, 2]), keypoints)
     assert matched["matched"].tolist() == [True, True, False]
     np.testing.assert_allclose(matched.loc[:1, "mouth_error_px"], 5.0)
-    confusion = quality_confusion(matched)
-    assert confusion["counts"].tolist() == [[1, 0, 1], [0, 0, 0], [0, 0, 0]]  # the unmatched high fish does not count
-    np.testing.assert_allclose(confusion["per_predicted"][:, 2], [1, 0, 0])
-    np.testing.assert_allclose(confusion["per_labelled"][0], [0.5, 0, 0.5])
+    table = pd.DataFrame(rows)
+    pairs = quality_pairs(table[["x1", "y1", "x2", "y2"]].to_numpy(), table["quality"].to_numpy(), truth_boxes, quality_labels(np.array([0, 0, 2])))
+    confusion = quality_confusion(pairs)
+    assert confusion.counts.to_numpy().tolist() == [[1, 0, 1], [0, 0, 0], [0, 0, 0]]  # the undetected high fish does not count
+    assert confusion.counts.index.name == "ground truth" and confusion.counts.columns.name == "predicted"
+    np.testing.assert_allclose(confusion.per_predicted["high"], [1, 0, 0])
+    np.testing.assert_allclose(confusion.per_labelled.loc["low"], [0.5, 0, 0.5])
+    assert confusion.per_predicted["medium"].isna().all()  # never predicted: no rate, not 0
+
+
+def test_quality_confusion_maps_by_box_centre_as_the_paper():
+    """A loose box around a small fish (IoU 0.08) counts when its centre is within 30 px; a box 31 px off does not."""
+    from fishnb.detect.compare import box_iou, quality_confusion, quality_pairs
+
+    truth = np.array([[0, 0, 20, 10], [500, 0, 520, 10]], float)
+    detected = np.array([[-20, -15, 40, 25], [531, 0, 551, 10]], float)
+    assert box_iou(truth[:1], detected[:1])[0, 0] < 0.1
+    pairs = quality_pairs(detected, np.array(["high", "high"]), truth, np.array(["low", "medium"], dtype=object))
+    assert pairs.to_dict("list") == {"quality_true": ["low"], "quality_predicted": ["high"]}
+    assert quality_confusion(pairs).counts.loc["low", "high"] == 1
 
 
 @pytest.mark.skipif(not SHIPPED_MODEL.is_file(), reason="no shipped model")

@@ -4,12 +4,13 @@ from hypothesis import given
 
 from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve
 from fishnb.synth.keypoints import random_fish_in_view
-from tests.geometry_cases import SEEDS, rig_from_seed
+from tests.geometry_cases import RIG_CASES, rig_from_seed, rig_of_family
 
 
-@given(SEEDS)
-def test_true_correspondences_lie_on_the_curve(seed):
-    rig = rig_from_seed(seed)
+@given(RIG_CASES)
+def test_true_correspondences_lie_on_the_curve(case):
+    family, seed = case
+    rig = rig_of_family(family, seed)
     points, _ = random_fish_in_view(rig, np.random.default_rng(seed), 20)
     uv_left, uv_right, _, _ = rig.project(points.reshape(-1, 3))
     curve = rig.epipolar_curve(uv_left)

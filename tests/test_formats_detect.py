@@ -11,9 +11,10 @@ from fishnb.cli import main
 from fishnb.errors import FishnbInputError
 from fishnb.formats.detect import calibration_kind, keypoints_kind, load_calibration, read_stereo_keypoints
 from fishnb.formats.opencv import load_opencv
+from fishnb.formats.rig_file import save_rig
 from fishnb.formats.viame import read_viame
 from fishnb.geometry.dlt import DLTRig
-from fishnb.rig import StereoRig, save_rig
+from fishnb.rig import StereoRig
 
 DATA = Path(__file__).parent / "data" / "formats"
 

@@ -7,8 +7,9 @@ import pytest
 
 from fishnb.errors import FishnbInputError
 from fishnb.formats.opencv import load_opencv, save_opencv
+from fishnb.formats.rig_file import load_rig
 from fishnb.geometry.port import FlatPort
-from fishnb.rig import StereoRig, load_rig, rig_to_dict
+from fishnb.rig import StereoRig, rig_to_dict
 from fishnb.synth.rig import paper_rig, random_rig
 
 DATA = Path(__file__).parent / "data" / "formats"
@@ -70,7 +71,7 @@ def test_round_trip_gives_the_same_rig(tmp_path, suffix, name):
     save_opencv(rig, path)
     again = load_opencv(path)
     assert rig_to_dict(again) == rig_to_dict(rig)
-    assert load_rig(path) is not None  # load_rig still reads OpenCV by suffix
+    assert rig_to_dict(load_rig(path)) == rig_to_dict(rig)  # load_rig reads OpenCV by suffix
 
 
 def test_written_file_is_plain_opencv(tmp_path):
@@ -90,12 +91,6 @@ def test_written_file_is_plain_opencv(tmp_path):
 def test_port_given_separately(tmp_path):
     rig = load_opencv(DATA / "opencv_rig.yml", port={"normal": [0, 0, 1], "distance": 40.0, "thickness": 10.0})
     assert float(rig.port_left.distance) == 40.0 and float(rig.port_right.n_water) == 1.333
-
-
-def test_old_name_still_imports():
-    from fishnb.rig import load_opencv as old
-
-    assert old is load_opencv
 
 
 @pytest.mark.parametrize(

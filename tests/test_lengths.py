@@ -4,8 +4,8 @@ import pytest
 from hypothesis import given, settings
 
 from fishnb.cli import main
+from fishnb.formats.rig_file import save_rig
 from fishnb.lengths import length_errors_by_depth
-from fishnb.rig import save_rig
 from fishnb.synth.keypoints import keypoint_table, random_fish_in_view
 from tests.geometry_cases import SEEDS, rig_from_seed
 

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from fishnb.geometry.camera import Camera
 from fishnb.geometry.port import FlatPort, backproject, project, refract
 from fishnb.geometry.polynomial import project_polynomial
-from tests.geometry_cases import SEEDS, pixel_grid, rig_from_seed
+from tests.geometry_cases import RIG_CASES, SEEDS, pixel_grid, rig_from_seed, rig_of_family
 
 from fishnb.geometry.camera import pixel_to_direction
 
@@ -45,9 +45,10 @@ def _angle_sines(d, normal):
     return np.linalg.norm(np.cross(d, normal), axis=-1)
 
 
-@given(SEEDS)
-def test_snell_law_holds_at_each_interface(seed):
-    rig = rig_from_seed(seed)
+@given(RIG_CASES)
+def test_snell_law_holds_at_each_interface(case):
+    family, seed = case
+    rig = rig_of_family(family, seed)
     camera, port = rig.view("right")
     d_air, d_glass, d_water = _refracted_directions(camera, port, jnp.asarray(pixel_grid(camera, (9, 7))))
     n = np.asarray(port.normal)
@@ -76,9 +77,10 @@ def test_total_internal_reflection_is_nan_and_masked():
     assert not bool(valid) and np.isnan(np.asarray(d)).all()
 
 
-@given(SEEDS, st.sampled_from([1.0, 40.0, 400.0, 2000.0]), st.sampled_from(["left", "right"]))
-def test_project_backproject_round_trip_over_the_whole_image(seed, depth_mm, side):
-    rig = rig_from_seed(seed)
+@given(RIG_CASES, st.sampled_from([1.0, 40.0, 400.0, 2000.0]), st.sampled_from(["left", "right"]))
+def test_project_backproject_round_trip_over_the_whole_image(case, depth_mm, side):
+    family, seed = case
+    rig = rig_of_family(family, seed)
     camera, port = rig.view(side)
     uv = pixel_grid(camera)
     ray = backproject_jit(camera, port, jnp.asarray(uv))
@@ -102,9 +104,10 @@ def test_polynomial_reference_agrees_with_newton(seed):
     assert np.abs(np.asarray(newton) - np.asarray(reference)).max() < 1e-5
 
 
-@given(SEEDS)
-def test_projection_gradients_match_finite_differences(seed):
-    rig = rig_from_seed(seed)
+@given(RIG_CASES)
+def test_projection_gradients_match_finite_differences(case):
+    family, seed = case
+    rig = rig_of_family(family, seed)
     camera, port = rig.view("right")
     args = (jnp.array([30.0, -20.0, 250.0]), port.distance, port.thickness, port.n_water)
     forward, reverse = _jacobians(camera, port, args)

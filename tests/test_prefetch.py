@@ -9,8 +9,8 @@ import pytest
 from fishnb.detect.oracle import OracleDetector
 from fishnb.errors import FishnbInputError
 from fishnb.evaluate import read_truth
+from fishnb.formats.rig_file import load_rig
 from fishnb.resources import SAMPLE
-from fishnb.rig import load_rig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.run import OnnxDetector, find_pairs, measure_pairs
 from fishnb.timing import StageTimer

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from fishnb.evaluate import read_truth
+from fishnb.formats.rig_file import load_rig
 from fishnb.keypoints import KEYPOINTS
-from fishnb.rig import load_rig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import keypoint_curves
 from fishnb.stereo.refine import axis_warp, refine_keypoint, refine_keypoints, to_gray

@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from fishnb.errors import FishnbInputError
-from fishnb.rig import load_opencv, load_rig, rig_to_dict, save_rig
+from fishnb.formats.opencv import load_opencv
+from fishnb.formats.rig_file import load_rig, save_rig
+from fishnb.rig import rig_to_dict
 from fishnb.synth.rig import paper_rig
 from tests.geometry_cases import rig_from_seed
 

@@ -6,9 +6,9 @@ from fishnb.detect.decode import Detections
 from fishnb.detect.oracle import OracleDetector
 from fishnb.errors import FishnbInputError
 from fishnb.evaluate import annotate, read_truth, summary
-from fishnb.rig import load_rig
+from fishnb.formats.rig_file import load_rig
 from fishnb.stereo.config import PipelineConfig
-from fishnb.stereo.filters import drop_reasons
+from fishnb.stereo.filters import MeasurementFilters, drop_reasons
 from fishnb.stereo.matching import global_assignment, greedy_assignment, keypoint_cost, match, matching_costs, size_cost
 from fishnb.stereo.pipeline import keypoint_curves
 from fishnb.stereo.refine import band_mask, band_mask_naive, refine_keypoint, refine_keypoints, to_gray
@@ -209,7 +209,7 @@ def test_fast_band_mask_gives_identical_refinement_to_the_naive_reference(datase
 
 
 def test_filters_give_reasons():
-    config = PipelineConfig(quality_filter=True, direction_filter=True)
+    config = PipelineConfig(quality_filter=True, direction_filter=True).filters
     reasons = drop_reasons(
         np.array(["high", "medium", "high", "high"]), np.array(["high", "high", "high", "high"]),
         np.array([2.0, 2.0, 1.2, 2.0]), np.array([2.0, 2.0, 2.0, 2.0]), np.array([80.0, 80.0, 80.0, 30.0]),
@@ -219,26 +219,47 @@ def test_filters_give_reasons():
     assert reasons[1].startswith("Qu: quality medium/high")
     assert reasons[2] == "Di: box aspect 1.20 < 1.5"
     assert reasons[3] == "Di: body 30 deg from the optical axis < 45"
-    off = drop_reasons(np.array(["low"]), np.array(["low"]), np.array([1.0]), np.array([1.0]), np.array([10.0]), np.array([True]), PipelineConfig(quality_filter=False, direction_filter=False))
+    off = drop_reasons(np.array(["low"]), np.array(["low"]), np.array([1.0]), np.array([1.0]), np.array([10.0]), np.array([True]), PipelineConfig(quality_filter=False, direction_filter=False).filters)
     assert off == [""]
-    strict = drop_reasons(np.array(["high"] * 2), np.array(["high"] * 2), np.full(2, 2.0), np.full(2, 2.0), np.full(2, 80.0), np.ones(2, bool), PipelineConfig(max_reprojection_px=10.0), np.array([3.0, 25.0]))
+    strict = drop_reasons(np.array(["high"] * 2), np.array(["high"] * 2), np.full(2, 2.0), np.full(2, 2.0), np.full(2, 80.0), np.ones(2, bool), PipelineConfig(max_reprojection_px=10.0).filters, np.array([3.0, 25.0]))
     assert strict[0] == "" and strict[1].startswith("reprojection 25.0 px > 10 px")
+    medium = drop_reasons(np.array(["medium", "low"]), np.array(["high", "high"]), np.full(2, 2.0), np.full(2, 2.0), np.full(2, 80.0), np.ones(2, bool), MeasurementFilters(min_quality="medium"))
+    assert medium == ["", "Qu: quality low/high (left/right), keeping medium/high"]
 
 
-def test_filter_reasons_of_missing_values_and_several_reasons_at_once():
-    """NaN fails every test it takes part in (the box aspect is the left one's unless the right one is smaller)."""
+def test_missing_values_pass_the_test_they_feed_whatever_the_side():
+    """A NaN aspect, angle or reprojection error, or an unknown quality, is not judged; the order of left and right does not matter."""
     nan = np.nan
     reasons = drop_reasons(
-        np.array(["high", "high", "low", "high"], dtype=object), np.array(["high", "high", "high", "high"], dtype=object),
-        np.array([nan, 2.0, 1.0, 2.0]), np.array([2.0, nan, 2.0, 2.0]), np.array([80.0, 80.0, 10.0, nan]),
-        np.array([True, True, False, True]), PipelineConfig(max_reprojection_px=5.0), np.array([1.0, 1.0, 9.0, nan]),
+        np.array(["high", "high", "low", "unknown"], dtype=object), np.array(["high", "high", "high", "high"], dtype=object),
+        np.array([nan, 2.0, 1.0, 1.2]), np.array([2.0, nan, 2.0, nan]), np.array([80.0, 80.0, 10.0, nan]),
+        np.array([True, True, False, True]), PipelineConfig(max_reprojection_px=5.0).filters, np.array([1.0, 1.0, 9.0, nan]),
     )
-    assert reasons[0] == "Di: box aspect nan < 1.5"
-    assert reasons[1] == ""
+    assert reasons[0] == "" and reasons[1] == ""
     assert reasons[2] == ("no length: the mouth or caudal-fin rays do not meet in the water; Qu: quality low/high (left/right), keeping high; "
                           "Di: box aspect 1.00 < 1.5; Di: body 10 deg from the optical axis < 45; reprojection 9.0 px > 5 px: the keypoints do not meet in 3D")
-    assert reasons[3] == "Di: body nan deg from the optical axis < 45"
-    assert drop_reasons(np.array([]), np.array([]), np.array([]), np.array([]), np.array([]), np.array([], bool), PipelineConfig()) == []
+    assert reasons[3] == "Di: box aspect 1.20 < 1.5"
+    assert drop_reasons(np.array([]), np.array([]), np.array([]), np.array([]), np.array([]), np.array([], bool), PipelineConfig().filters) == []
+
+
+def test_pipeline_and_growth_tables_filter_the_same_rows():
+    """One filter definition: the pipeline's reasons and the growth table's filter keep exactly the same rows."""
+    from fishnb.growth import apply_filters
+
+    rng = np.random.default_rng(3)
+    n = 200
+    rows = pd.DataFrame({
+        "quality_left": rng.choice(["low", "medium", "high", "unknown", ""], n), "quality_right": rng.choice(["low", "medium", "high"], n),
+        "box_aspect_left": np.where(rng.random(n) < 0.2, np.nan, rng.uniform(0.5, 3.0, n)), "box_aspect_right": rng.uniform(0.5, 3.0, n),
+        "direction_angle_deg": np.where(rng.random(n) < 0.2, np.nan, rng.uniform(0.0, 90.0, n)), "reprojection_px": rng.uniform(0.0, 20.0, n),
+        "measured": True,
+    })
+    for filters in (MeasurementFilters(), MeasurementFilters(min_quality="medium", max_reprojection_px=8.0), MeasurementFilters(None, None, None)):
+        reasons = drop_reasons(*(rows[c].to_numpy() for c in ("quality_left", "quality_right", "box_aspect_left", "box_aspect_right", "direction_angle_deg")),
+                               np.ones(n, bool), filters, rows["reprojection_px"].to_numpy())
+        kept, removed = apply_filters(rows, filters)
+        assert list(kept.index) == [k for k in range(n) if reasons[k] == ""]
+        assert sum(removed.values()) == n - len(kept) and set(removed) <= {"quality", "box_aspect", "direction", "reprojection"}
 
 
 def test_oracle_pipeline_measures_lengths_close_to_the_truth(dataset):

@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from fishnb.formats.rig_file import load_rig
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
-from fishnb.rig import load_rig
 from fishnb.synth import quality
 from fishnb.synth.dataset import SynthOptions, synthesize
 from fishnb.synth.labels import N_COLUMNS, read_labels

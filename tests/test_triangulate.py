@@ -7,7 +7,7 @@ from hypothesis import given
 from fishnb.geometry.port import Ray, project
 from fishnb.geometry.triangulate import closest_point, triangulate
 from fishnb.synth.keypoints import random_fish_in_view
-from tests.geometry_cases import SEEDS, rig_from_seed
+from tests.geometry_cases import RIG_CASES, rig_from_seed, rig_of_family
 
 triangulate_jit = eqx.filter_jit(triangulate)
 
@@ -17,9 +17,10 @@ def _points_in_view(rig, seed, n=40):
     return points.reshape(-1, 3)
 
 
-@given(SEEDS)
-def test_noise_free_pixels_triangulate_exactly(seed):
-    rig = rig_from_seed(seed)
+@given(RIG_CASES)
+def test_noise_free_pixels_triangulate_exactly(case):
+    family, seed = case
+    rig = rig_of_family(family, seed)
     p_world = _points_in_view(rig, seed)
     uv_left, uv_right, _, _ = rig.project(p_world)
     result = triangulate_jit(rig.left, rig.port_left, rig.right, rig.port_right, uv_left, uv_right)

@@ -18,9 +18,10 @@ from fishnb.calibration.covariance import PARAMETER_NAMES, rig_covariance, rig_m
 from fishnb.cli import main
 from fishnb.detect.oracle import OracleDetector
 from fishnb.evaluate import read_truth
+from fishnb.formats.rig_file import load_rig, save_rig
 from fishnb.geometry.triangulate import triangulate
 from fishnb.keypoints import KEYPOINTS
-from fishnb.rig import StereoRig, load_rig, save_rig
+from fishnb.rig import StereoRig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import measure_pair
 from fishnb.stereo.uncertainty import detector_keypoint_sd_px, fish_uncertainty, keypoint_sd_px

@@ -10,8 +10,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fishnb.formats.yolo import label_line
 from fishnb.keypoints import KEYPOINTS
-from fishnb.synth.labels import label_line, write_labels
+from fishnb.synth.labels import write_labels
 
 # Keypoints along the body axis (fraction of the length from the mouth) and across it (fraction of the half height).
 BODY = {"mouth": (0.0, 0.0), "eye": (0.1, -0.2), "dorsal_fin": (0.6, -0.9), "ventral_fin": (0.45, 0.9), "caudal_fin": (1.0, 0.0)}

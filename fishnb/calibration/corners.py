@@ -24,9 +24,7 @@ from tqdm.auto import tqdm
 
 from fishnb.calibration.board import Board
 from fishnb.errors import FishnbInputError
-from fishnb.validate import read_image
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+from fishnb.validate import IMAGE_SUFFIXES, image_files, read_image
 DETECT_WIDTH_PX = 1000  # width of the copy that findChessboardCornersSB searches
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
 
@@ -48,7 +46,7 @@ def list_images(folder: Path) -> list[Path]:
     """Image files of a folder, sorted by name (the pairing rule of the calibration folder)."""
     if not folder.is_dir():
         raise FishnbInputError(f"{folder}: no such folder (a calibration folder has air/left, air/right, water/left, water/right)")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    files = image_files(folder)
     if not files:
         raise FishnbInputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
     return files

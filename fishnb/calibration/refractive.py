@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 import optimistix as optx
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 from fishnb.geometry.camera import Camera
@@ -76,21 +77,21 @@ class Model(eqx.Module):
 
     left: Camera  # in-air calibration: intrinsics (and sizes) of both cameras
     right: Camera
-    normal0: Float[Array, "3"]  # centre of the normal's tangent-plane chart
-    thickness: Float[Array, ""]
-    n_air: Float[Array, ""]
-    n_glass: Float[Array, ""]
-    n_water: Float[Array, ""]
-    board_points: Float[Array, "k 3"]
+    normal0: Float[ArrayLike, "3"]  # centre of the normal's tangent-plane chart
+    thickness: Float[ArrayLike, ""]
+    n_air: Float[ArrayLike, ""]
+    n_glass: Float[ArrayLike, ""]
+    n_water: Float[ArrayLike, ""]
+    board_points: Float[ArrayLike, "k 3"]
 
 
 class Views(NamedTuple):
     """Observed corners of the water shots, padded to a whole number of ``VIEW_BUCKET``."""
 
-    uv_px: Float[Array, "v 2 k 2"]  # view, camera (left, right), corner
-    seen: Bool[Array, "v 2"]  # the camera found the board
-    real: Bool[Array, "v"]  # False for padding
-    anchor: Float[Array, "v 6"]  # pose that pins a padding view
+    uv_px: Float[ArrayLike, "v 2 k 2"]  # view, camera (left, right), corner
+    seen: Bool[ArrayLike, "v 2"]  # the camera found the board
+    real: Bool[ArrayLike, "v"]  # False for padding
+    anchor: Float[ArrayLike, "v 6"]  # pose that pins a padding view
 
 
 def padded_length(n_views: int) -> int:
@@ -123,7 +124,7 @@ def camera_with_intrinsics(template: Camera, intrinsics, R, t, n_dist: int) -> C
     return Camera(K, template.dist.at[:5].set(intrinsics[4:9]), R, t, template.size, max(n_dist, 5))
 
 
-def unpack(options: Options, model: Model, shared: Float[Array, "s"]) -> tuple[Camera, Camera, FlatPort]:
+def unpack(options: Options, model: Model, shared: Float[ArrayLike, "s"]) -> tuple[Camera, Camera, FlatPort]:
     """Left camera, right camera and port of a shared-parameter vector.
 
     Both cameras get the longer of the two distortion lengths (the extra
@@ -152,7 +153,7 @@ def pose_to_vector(R_world_board, t_world_board) -> np.ndarray:
     return np.concatenate([np.asarray(matrix_to_rotvec(jnp.asarray(R_world_board))), np.asarray(t_world_board)], axis=-1)
 
 
-def robust_scale(options: Options, error_px: Float[Array, "*batch 2"]) -> Float[Array, "*batch 2"]:
+def robust_scale(options: Options, error_px: Float[ArrayLike, "*batch 2"]) -> Float[Array, "*batch 2"]:
     """Residuals whose squared norm is the robust cost ``scale² ρ(|e|² / scale²)``."""
     if options.loss == "linear":
         return error_px
@@ -239,8 +240,8 @@ def residuals(options: Options, model: Model, shared, poses, views: Views) -> Fl
 class Solution(NamedTuple):
     """Result of the joint refinement (``result`` is optimistix' status)."""
 
-    shared: Float[Array, "s"]
-    poses: Float[Array, "v 6"]
+    shared: Float[ArrayLike, "s"]
+    poses: Float[ArrayLike, "v 6"]
     result: optx.RESULTS
     steps: Array
 

@@ -1,19 +1,36 @@
-"""Detections against labelled fish: one-to-one matching by box IoU, keypoint errors, quality confusion.
+"""Detections against labelled fish: recall and keypoint errors by box IoU, the quality confusion by box centre.
 
-Matching is greedy: detections in descending score each take the unclaimed
-labelled fish they overlap most, if IoU >= 0.5 (the usual detection-recall
-criterion).  The quality confusion matrix has labelled quality in rows and
-predicted quality in columns; the paper's Table 1 normalises each *column*
-(what the fish predicted as X really are), :func:`quality_confusion` gives
-that and the row normalisation (what becomes of fish labelled X).
+For recall and keypoint errors matching is greedy: detections in descending
+score each take the unclaimed labelled fish they overlap most, if IoU >= 0.5
+(the usual detection-recall criterion).  The quality confusion is the
+paper's (Section 5, Table 1): detections map to labelled fish greedily by
+box-centre distance, at most :data:`MAX_CENTRE_PX` (:func:`map_to_truth`,
+the evaluation matching of :mod:`fishnb.evaluate` too); the matrix has
+labelled quality in rows and predicted quality in columns.  The paper
+normalises each *column* (what the fish predicted as X really are);
+:class:`QualityConfusion` gives that and the row normalisation (what becomes
+of fish labelled X).
 """
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
+from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, QUALITY_CLASSES
+from fishnb.stereo.matching import greedy_assignment
+from fishnb.validate import read_image
+
+__all__ = [
+    "HEAD_TAIL_MIN", "MAX_CENTRE_PX", "QualityConfusion", "box_iou", "dataset_quality_pairs", "head_tail_summary",
+    "keypoint_array", "map_to_truth", "match_boxes", "match_dataset", "match_labelled", "quality_confusion",
+    "quality_labels", "quality_pairs",
+]
+
+
+MAX_CENTRE_PX = 30.0
+TRUTH_AXIS, PREDICTED_AXIS = "ground truth", "predicted"
 
 
 def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
@@ -62,10 +79,9 @@ def match_labelled(detections: pd.DataFrame, boxes_px: np.ndarray, quality: np.n
     pairs = dict(match_boxes(iou, threshold))
     rows = []
     predicted_keypoints = keypoint_array(detections)
-    mouth, caudal = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
     for i in range(len(boxes_px)):
         j = pairs.get(i)
-        row = {"truth": i, "quality_true": QUALITY_CLASSES[quality[i]] if quality[i] >= 0 else "", "matched": j is not None}
+        row = {"truth": i, "quality_true": quality_labels(quality)[i], "matched": j is not None}
         row["detection"] = int(detections["detection"].iloc[j]) if j is not None else -1
         row["iou"] = float(iou[i, j]) if j is not None else np.nan
         row["score"] = float(detections["score"].iloc[j]) if j is not None else np.nan
@@ -76,11 +92,11 @@ def match_labelled(detections: pd.DataFrame, boxes_px: np.ndarray, quality: np.n
             if visible is not None:
                 errors = np.where(visible[i], errors, np.nan)
             row.update({f"{name}_error_px": float(e) for name, e in zip(KEYPOINTS, errors)})
-            ends = np.isfinite(truth[[mouth, caudal]]).all()
-            row["facing"] = ("left" if truth[mouth, 0] < truth[caudal, 0] else "right") if ends else ""
+            ends = np.isfinite(truth[[MOUTH, CAUDAL]]).all()
+            row["facing"] = ("left" if truth[MOUTH, 0] < truth[CAUDAL, 0] else "right") if ends else ""
             right = np.nan
-            if ends and j is not None and np.isfinite(predicted_keypoints[j, mouth]).all():
-                right = float(np.linalg.norm(predicted_keypoints[j, mouth] - truth[mouth]) < np.linalg.norm(predicted_keypoints[j, mouth] - truth[caudal]))
+            if ends and j is not None and np.isfinite(predicted_keypoints[j, MOUTH]).all():
+                right = float(np.linalg.norm(predicted_keypoints[j, MOUTH] - truth[MOUTH]) < np.linalg.norm(predicted_keypoints[j, MOUTH] - truth[CAUDAL]))
             row["head_tail_right"] = right
         rows.append(row)
     return pd.DataFrame(rows)
@@ -103,6 +119,27 @@ def head_tail_summary(matched: pd.DataFrame, quality: str | None = "high") -> di
     return result
 
 
+def quality_labels(quality) -> np.ndarray:
+    """Class names of label class indices ``(n,)`` (``-1``: not labelled, ``""``)."""
+    quality = np.asarray(quality, int).reshape(-1)
+    return np.where(quality >= 0, np.asarray(QUALITY_CLASSES, dtype=object)[np.maximum(quality, 0)], "").astype(object)
+
+
+def _labelled_images(detections: pd.DataFrame, root: str | Path, images=None, sides=("left", "right")):
+    """``(image, side, labels, its detections)`` for the images of a fishnb dataset folder that were run through the detector."""
+    from fishnb.synth.labels import read_labels
+
+    root = Path(root)
+    by_image = {Path(name).resolve(): group for name, group in detections.groupby("image")}
+    ran = {Path(p).resolve() for p in images} if images is not None else set(by_image)
+    for side in sides:
+        paths = [p for p in sorted((root / "images" / side).glob("*")) if p.resolve() in ran]
+        size = read_image(paths[0]).shape[1::-1] if paths else None  # one camera per side
+        for image in paths:
+            labels = read_labels(root / "labels" / side / f"{image.stem}.txt", size)
+            yield image, side, labels, by_image.get(image.resolve(), detections.iloc[:0])
+
+
 def match_dataset(detections: pd.DataFrame, root: str | Path, images=None, sides=("left", "right"), threshold: float = 0.5) -> pd.DataFrame:
     """:func:`match_labelled` for the images of a fishnb dataset folder that were run through the detector.
 
@@ -111,38 +148,70 @@ def match_dataset(detections: pd.DataFrame, root: str | Path, images=None, sides
     detection).  Keypoint errors count only keypoints labelled visible; the
     head-tail order uses the labelled ends, visible or hidden.
     """
-    from fishnb.synth.labels import read_labels
-
-    root, tables = Path(root), []
-    by_image = {Path(name).resolve(): group for name, group in detections.groupby("image")}
-    ran = {Path(p).resolve() for p in images} if images is not None else set(by_image)
-    for side in sides:
-        paths = [p for p in sorted((root / "images" / side).glob("*")) if p.resolve() in ran]
-        size = _image_size(paths[0]) if paths else None  # one camera per side
-        for image in paths:
-            labels = read_labels(root / "labels" / side / f"{image.stem}.txt", size)
-            found = by_image.get(image.resolve(), detections.iloc[:0])
-            table = match_labelled(found, labels["box"], labels["quality"], labels["uv"], threshold, visible=labels["state"] == 2)
-            tables.append(table.assign(image=str(image), side=side))
+    tables = [
+        match_labelled(found, labels["box"], labels["quality"], labels["uv"], threshold, visible=labels["state"] == 2).assign(image=str(image), side=side)
+        for image, side, labels, found in _labelled_images(detections, root, images, sides)
+    ]
     return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=["truth", "quality_true", "matched"])
 
 
-def _image_size(path: Path) -> tuple[int, int]:
-    import cv2
+def map_to_truth(boxes_px: np.ndarray, truth_boxes_px: np.ndarray, max_px: float = MAX_CENTRE_PX) -> np.ndarray:
+    """Index of the ground-truth box each predicted box maps to (``-1`` for none), greedy by centre distance (the paper's)."""
+    mapped = np.full(len(boxes_px), -1)
+    if len(boxes_px) == 0 or len(truth_boxes_px) == 0:
+        return mapped
+    centre = lambda b: 0.5 * (b[:, :2] + b[:, 2:])
+    distance = np.linalg.norm(centre(boxes_px)[:, None] - centre(truth_boxes_px)[None], axis=-1)
+    rows, cols = greedy_assignment(np.where(distance <= max_px, distance, np.inf))
+    mapped[rows] = cols
+    return mapped
 
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    return image.shape[1], image.shape[0]
+
+def quality_pairs(boxes_px, quality, truth_boxes_px, truth_quality) -> pd.DataFrame:
+    """``quality_true, quality_predicted`` of the detections of one image that :func:`map_to_truth` maps to a labelled fish.
+
+    ``quality`` ``(n,)`` and ``truth_quality`` ``(m,)`` are class names (others,
+    e.g. ``unknown`` or ``""``, are left out by :func:`quality_confusion`).
+    """
+    mapped = map_to_truth(np.asarray(boxes_px, float).reshape(-1, 4), np.asarray(truth_boxes_px, float).reshape(-1, 4))
+    found = mapped >= 0
+    return pd.DataFrame({"quality_true": np.asarray(truth_quality, dtype=object)[mapped[found]], "quality_predicted": np.asarray(quality, dtype=object)[found]})
 
 
-def quality_confusion(matched: pd.DataFrame) -> dict:
-    """Counts and both normalisations of the quality confusion of matched, labelled fish (3 x 3, rows labelled)."""
-    n = len(QUALITY_CLASSES)
-    counts = np.zeros((n, n), dtype=np.int64)
-    usable = matched[matched["matched"] & matched["quality_true"].isin(QUALITY_CLASSES) & matched["quality_predicted"].isin(QUALITY_CLASSES)]
-    for truth, predicted in zip(usable["quality_true"], usable["quality_predicted"]):
-        counts[QUALITY_CLASSES.index(truth), QUALITY_CLASSES.index(predicted)] += 1
-    return {
-        "counts": counts,
-        "per_predicted": counts / np.maximum(counts.sum(axis=0, keepdims=True), 1),
-        "per_labelled": counts / np.maximum(counts.sum(axis=1, keepdims=True), 1),
-    }
+def dataset_quality_pairs(detections: pd.DataFrame, root: str | Path, images=None, sides=("left", "right")) -> pd.DataFrame:
+    """:func:`quality_pairs` over the images of a fishnb dataset folder (as :func:`match_dataset`)."""
+    tables = [
+        quality_pairs(found[["x1", "y1", "x2", "y2"]].to_numpy(float), found["quality"].to_numpy(object), labels["box"], quality_labels(labels["quality"]))
+        for _, _, labels, found in _labelled_images(detections, root, images, sides)
+    ]
+    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=["quality_true", "quality_predicted"])
+
+
+@dataclass(frozen=True)
+class QualityConfusion:
+    """Counts of labelled fish by ground-truth quality (rows) and predicted quality (columns), with both normalisations."""
+
+    counts: pd.DataFrame
+
+    def _normalised(self, axis: int) -> pd.DataFrame:
+        return self.counts.div(self.counts.sum(axis=axis).replace(0, np.nan), axis=1 - axis)
+
+    @property
+    def per_predicted(self) -> pd.DataFrame:
+        """Each column sums to 1 (NaN for a class never predicted): what the fish predicted as X really are - the paper's Table 1."""
+        return self._normalised(0)
+
+    @property
+    def per_labelled(self) -> pd.DataFrame:
+        """Each row sums to 1 (NaN for a class never labelled): what becomes of the fish labelled X."""
+        return self._normalised(1)
+
+
+def quality_confusion(pairs: pd.DataFrame) -> QualityConfusion:
+    """The quality confusion of ``quality_true, quality_predicted`` pairs (:func:`quality_pairs`); other names are left out."""
+    usable = pairs[pairs["quality_true"].isin(QUALITY_CLASSES) & pairs["quality_predicted"].isin(QUALITY_CLASSES)]
+    counts = np.zeros((len(QUALITY_CLASSES),) * 2, np.int64)
+    index = lambda names: [QUALITY_CLASSES.index(name) for name in names]
+    np.add.at(counts, (index(usable["quality_true"]), index(usable["quality_predicted"])), 1)
+    table = pd.DataFrame(counts, index=pd.Index(QUALITY_CLASSES, name=TRUTH_AXIS), columns=pd.Index(QUALITY_CLASSES, name=PREDICTED_AXIS))
+    return QualityConfusion(table)

@@ -16,10 +16,10 @@ import pandas as pd
 from fishnb import validate
 from fishnb.detect.decode import Detections, decode_batch
 from fishnb.detect.letterbox import Letterbox, fit_batch, letterbox_blob
-from fishnb.detect.model import QUALITY_UNKNOWN, DetectorModel, run_network
+from fishnb.detect.model import DetectorModel, run_network
 from fishnb.detect.topdown import KeypointModel, refine_detections
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import QUALITY_CLASSES
+from fishnb.keypoints import QUALITY_CLASSES, QUALITY_UNKNOWN, quality_names
 from fishnb.timing import StageTimer
 
 BOX_COLUMNS = ("x1", "y1", "x2", "y2")
@@ -111,7 +111,7 @@ def detections_table(model: DetectorModel, detections: list[Detections], image_n
     columns["score"] = joined["scores"]
     columns["class_name"] = np.asarray(model.class_names, dtype=object)[joined["classes"]]
     if model.has_quality:
-        columns["quality"] = np.asarray(QUALITY_CLASSES, dtype=object)[joined["quality_prob"].argmax(axis=1)]
+        columns["quality"] = quality_names(joined["quality_prob"])
         columns.update(zip(QUALITY_COLUMNS, joined["quality_prob"].T))
     else:
         columns["quality"] = [QUALITY_UNKNOWN] * n

@@ -22,7 +22,6 @@ from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.resources import MODELS
 
-QUALITY_UNKNOWN = "unknown"
 METADATA_KEYPOINTS = "fishnb_keypoints"
 METADATA_QUALITY = "fishnb_quality_classes"
 SHIPPED_MODEL = MODELS / "fishnb-yolo11n-pose-quality.onnx"

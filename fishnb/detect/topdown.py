@@ -34,7 +34,7 @@ from fishnb.detect.decode import Detections
 from fishnb.detect.letterbox import PAD_VALUE, to_blob
 from fishnb.detect.model import on_gpu, open_session, run_session
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
+from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, QUALITY_CLASSES
 from fishnb.resources import MODELS
 from fishnb.timing import StageTimer
 
@@ -45,7 +45,6 @@ CROP_SIZE = (192, 80)  # (width, height) of the crop, crop pixels
 MARGIN = 1.25  # the crop's width over the box's extent along the fish axis
 MIN_SPREAD = 0.3  # keypoints spread over less than this share of the box diagonal: use the box's long side
 MAX_END_SHIFT = 0.15  # a detection whose ends lie this close (share of the length) to another's axis is on that fish
-MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
 DORSAL = KEYPOINTS.index("dorsal_fin")
 MIN_VISIBLE = 0.5  # the box is drawn from the keypoints only where all of them are this likely visible
 

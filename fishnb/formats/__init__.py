@@ -1,5 +1,5 @@
-"""Calibration and annotation formats of other tools: OpenCV, StereoMorph, VIAME/DIVE, EventMeasure, MATLAB,
-COCO keypoints, YOLO-pose, DeepLabCut.
+"""File formats at the edge: fishnb's ``rig.json`` (:mod:`fishnb.formats.rig_file`) and the calibration and annotation
+formats of other tools: OpenCV, StereoMorph, VIAME/DIVE, EventMeasure, MATLAB, COCO keypoints, YOLO-pose, DeepLabCut.
 
 Readers turn each into fishnb's own objects (a :class:`fishnb.rig.StereoRig`,
 a :class:`fishnb.geometry.dlt.DLTRig`, a stereo keypoint table with the
@@ -12,18 +12,19 @@ its content, :func:`read_annotations` an annotation set.
 from fishnb.formats.annotations import (
     Annotations,
     LabelledImage,
-    annotation_kind,
     annotations_table,
     detections_as_images,
     parse_keypoint_map,
-    read_annotations,
 )
 from fishnb.formats.coco import read_coco, write_coco
 from fishnb.formats.deeplabcut import read_deeplabcut
-from fishnb.formats.detect import calibration_kind, keypoints_kind, load_calibration, read_stereo_keypoints
+from fishnb.formats.detect import (
+    annotation_kind, calibration_kind, keypoints_kind, load_calibration, read_annotations, read_stereo_keypoints,
+)
 from fishnb.formats.eventmeasure import read_eventmeasure
 from fishnb.formats.matlab import load_matlab
 from fishnb.formats.opencv import load_opencv, save_opencv
+from fishnb.formats.rig_file import load_rig, save_rig
 from fishnb.formats.stereomorph import (
     load_stereomorph_calibration,
     load_stereomorph_shape,
@@ -45,6 +46,7 @@ __all__ = [
     "load_calibration",
     "load_matlab",
     "load_opencv",
+    "load_rig",
     "load_stereomorph_calibration",
     "load_stereomorph_shape",
     "parse_keypoint_map",
@@ -58,6 +60,7 @@ __all__ = [
     "read_viame_stereo",
     "read_yolo",
     "save_opencv",
+    "save_rig",
     "save_stereomorph_calibration",
     "viame_keypoints",
     "write_coco",

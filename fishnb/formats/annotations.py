@@ -27,13 +27,12 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
+from fishnb.validate import image_size
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 N_KEYPOINTS = len(KEYPOINTS)
 BOX_MARGIN = 0.1  # a box made from keypoints reaches this share of their extent's diagonal beyond them
 ANNOTATION_KINDS = {
@@ -94,14 +93,6 @@ def empty_image(image: Path, size: tuple[int, int]) -> LabelledImage:
     """An image without fish."""
     return LabelledImage(Path(image), tuple(size), np.zeros((0, 4)), np.zeros((0, N_KEYPOINTS, 2)), np.zeros((0, N_KEYPOINTS), np.int64),
                          np.zeros(0, np.int64))
-
-
-def image_size(path: Path) -> tuple[int, int]:
-    """``(width, height)`` of an image file (greyscale or colour, any depth)."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise FishnbInputError(f"{path}: not a readable image")
-    return image.shape[1], image.shape[0]
 
 
 # ---------------------------------------------------------------- keypoint names
@@ -286,59 +277,6 @@ def annotations_table(images: list[LabelledImage]):
             rows.append(row)
     columns = ["image", "detection", "x1", "y1", "x2", "y2", "score", "quality"] + [f"{k}_{c}" for k in KEYPOINTS for c in ("u", "v", "conf")]
     return pd.DataFrame(rows, columns=columns)
-
-
-# ---------------------------------------------------------------- recognising and reading
-
-
-def annotation_kind(path: str | Path) -> str:
-    """``"coco"``, ``"yolo"``, ``"fishnb"`` or ``"deeplabcut"`` from the content; an error says what was found instead."""
-    path = Path(path)
-    if path.is_dir():
-        from fishnb.formats.yolo import is_fishnb_dataset, yolo_yaml
-
-        if is_fishnb_dataset(path):
-            return "fishnb"
-        if yolo_yaml(path) is not None or ((path / "images").is_dir() and (path / "labels").is_dir()):
-            return "yolo"
-        raise FishnbInputError(f"{path}: a folder without dataset.yaml or images/ + labels/ (a YOLO-pose dataset); "
-                               "give a COCO JSON, a DeepLabCut CSV or a YOLO-pose folder")
-    if not path.is_file():
-        raise FishnbInputError(f"{path}: no such annotation file or folder")
-    with path.open("rb") as handle:
-        head = handle.read(4096).decode("utf-8", errors="replace").lstrip("\ufeff \t\r\n")
-    if head.startswith("{"):
-        return "coco"
-    if head.split(",", 1)[0].strip().strip('"').lower() == "scorer":
-        return "deeplabcut"
-    if path.suffix.lower() in (".yaml", ".yml"):
-        return "fishnb" if path.parent.joinpath("meta.json").is_file() else "yolo"
-    raise FishnbInputError(f"{path}: not an annotation file fishnb recognises; expected a COCO keypoints JSON, a DeepLabCut "
-                           "CollectedData CSV (first cell 'scorer') or a YOLO-pose folder (dataset.yaml, images/, labels/)")
-
-
-def read_annotations(path: str | Path, keypoint_map: dict[str, str] | None = None, images: str | Path | None = None) -> Annotations:
-    """Read any annotation set :func:`annotation_kind` recognises.
-
-    ``keypoint_map`` (fishnb name -> theirs, :func:`parse_keypoint_map`)
-    names keypoints that differ from fishnb's; ``images`` is a folder to
-    look for the image files in (COCO and DeepLabCut name them relative to
-    somewhere else).
-    """
-    path, keypoint_map = Path(path), keypoint_map or {}
-    kind = annotation_kind(path)
-    folders = [Path(images)] if images is not None else []
-    if kind == "coco":
-        from fishnb.formats.coco import read_coco
-
-        return read_coco(path, keypoint_map, folders)
-    if kind == "deeplabcut":
-        from fishnb.formats.deeplabcut import read_deeplabcut
-
-        return read_deeplabcut(path, keypoint_map, folders)
-    from fishnb.formats.yolo import read_yolo
-
-    return read_yolo(path.parent if path.is_file() else path, keypoint_map)
 
 
 def json_number(value, where: str, field_name: str) -> float:

@@ -32,7 +32,6 @@ from fishnb.formats.annotations import (
     LabelledImage,
     box_notes,
     find_image,
-    image_size,
     json_number,
     keypoint_columns,
     keypoint_notes,
@@ -41,6 +40,7 @@ from fishnb.formats.annotations import (
 )
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.output import write_json
+from fishnb.validate import image_size
 
 CORNER = 0.5  # COCO's x of fishnb's pixel u is u + 0.5
 # mouth-eye-dorsal fin-caudal fin-ventral fin-mouth, 1-based as COCO's skeleton

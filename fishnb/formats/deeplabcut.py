@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from fishnb.errors import FishnbInputError
-from fishnb.formats.annotations import N_KEYPOINTS, Annotations, box_notes, find_image, image_size, keypoint_columns, keypoint_notes, labelled_image
+from fishnb.formats.annotations import N_KEYPOINTS, Annotations, box_notes, find_image, keypoint_columns, keypoint_notes, labelled_image
+from fishnb.validate import image_size
 
 HEADER_ROWS = ("scorer", "individuals", "bodyparts", "coords")
 UNIQUE = "single"

@@ -6,20 +6,26 @@ with ``cal.coeff``), MATLAB (a ``.mat`` file, or JSON with
 ``CameraParameters1`` or ``fc_left``).  Keypoints: fishnb's CSV (``fish,
 keypoint, u_left, ...``), EventMeasure point pairs (``Lx, Ly, Rx, Ry``), a
 StereoMorph shapes folder (two view subfolders) or a VIAME stereo folder
-(two CSVs).  File names and suffixes are not trusted; the first bytes decide.
+(two CSVs).  Annotation sets (:func:`read_annotations`): COCO keypoints
+JSON, a DeepLabCut CSV, a YOLO-pose folder or a fishnb dataset.  File names
+and suffixes are not trusted; the first bytes decide.
 """
 
 import json
 from pathlib import Path
 
 from fishnb.errors import FishnbInputError
+from fishnb.formats.annotations import Annotations
+from fishnb.formats.coco import read_coco
+from fishnb.formats.deeplabcut import read_deeplabcut
 from fishnb.formats.eventmeasure import read_eventmeasure
 from fishnb.formats.matlab import load_matlab
 from fishnb.formats.opencv import load_opencv
+from fishnb.formats.rig_file import load_rig
 from fishnb.formats.stereomorph import DEFAULT_LANDMARKS, load_stereomorph_calibration, read_stereomorph_shapes
 from fishnb.formats.viame import read_viame_stereo
+from fishnb.formats.yolo import is_fishnb_dataset, read_yolo, yolo_yaml
 from fishnb.lengths import check_keypoints, read_keypoints
-from fishnb.rig import load_rig
 
 CALIBRATION_KINDS = {
     "fishnb": "fishnb rig.json",
@@ -148,3 +154,48 @@ def read_stereo_keypoints(path: str | Path, landmarks=DEFAULT_LANDMARKS):
     else:
         table = read_viame_stereo(path)
     return check_keypoints(table, str(path))
+
+
+# ---------------------------------------------------------------- annotation sets
+
+
+def annotation_kind(path: str | Path) -> str:
+    """``"coco"``, ``"yolo"``, ``"fishnb"`` or ``"deeplabcut"`` from the content; an error says what was found instead."""
+    path = Path(path)
+    if path.is_dir():
+        if is_fishnb_dataset(path):
+            return "fishnb"
+        if yolo_yaml(path) is not None or ((path / "images").is_dir() and (path / "labels").is_dir()):
+            return "yolo"
+        raise FishnbInputError(f"{path}: a folder without dataset.yaml or images/ + labels/ (a YOLO-pose dataset); "
+                               "give a COCO JSON, a DeepLabCut CSV or a YOLO-pose folder")
+    if not path.is_file():
+        raise FishnbInputError(f"{path}: no such annotation file or folder")
+    with path.open("rb") as handle:
+        head = handle.read(4096).decode("utf-8", errors="replace").lstrip("\ufeff \t\r\n")
+    if head.startswith("{"):
+        return "coco"
+    if head.split(",", 1)[0].strip().strip('"').lower() == "scorer":
+        return "deeplabcut"
+    if path.suffix.lower() in (".yaml", ".yml"):
+        return "fishnb" if path.parent.joinpath("meta.json").is_file() else "yolo"
+    raise FishnbInputError(f"{path}: not an annotation file fishnb recognises; expected a COCO keypoints JSON, a DeepLabCut "
+                           "CollectedData CSV (first cell 'scorer') or a YOLO-pose folder (dataset.yaml, images/, labels/)")
+
+
+def read_annotations(path: str | Path, keypoint_map: dict[str, str] | None = None, images: str | Path | None = None) -> Annotations:
+    """Read any annotation set :func:`annotation_kind` recognises.
+
+    ``keypoint_map`` (fishnb name -> theirs, :func:`fishnb.formats.annotations.parse_keypoint_map`)
+    names keypoints that differ from fishnb's; ``images`` is a folder to
+    look for the image files in (COCO and DeepLabCut name them relative to
+    somewhere else).
+    """
+    path, keypoint_map = Path(path), keypoint_map or {}
+    kind = annotation_kind(path)
+    folders = [Path(images)] if images is not None else []
+    if kind == "coco":
+        return read_coco(path, keypoint_map, folders)
+    if kind == "deeplabcut":
+        return read_deeplabcut(path, keypoint_map, folders)
+    return read_yolo(path.parent if path.is_file() else path, keypoint_map)

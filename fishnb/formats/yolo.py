@@ -29,18 +29,17 @@ import numpy as np
 
 from fishnb.errors import FishnbInputError
 from fishnb.formats.annotations import (
-    IMAGE_SUFFIXES,
     N_KEYPOINTS,
     Annotations,
     LabelledImage,
     empty_image,
-    image_size,
     keypoint_columns,
     keypoint_notes,
     labelled_image,
 )
 from fishnb.keypoints import FLIP_IDX, KEYPOINT_OKS_SIGMAS, KEYPOINTS, QUALITY_CLASSES
 from fishnb.output import atomic_path, write_text
+from fishnb.validate import IMAGE_SUFFIXES, image_size
 
 YAML_NAMES = ("dataset.yaml", "data.yaml")
 SPLITS = ("train", "val", "test")
@@ -230,10 +229,21 @@ def _columns_count(images: list[Path]) -> int:
     return N_KEYPOINTS
 
 
+def label_line(box_px, uv_px, state, size, digits: int = 6) -> str:
+    """One label line from a box ``(x1, y1, x2, y2)``, keypoints ``(5, 2)`` and states ``(5,)`` (0, 1, 2), ``digits`` decimals."""
+    w, h = size
+    x1, y1, x2, y2 = box_px
+    values = [(x1 + x2) / 2 + 0.5, (y1 + y2) / 2 + 0.5, x2 - x1, y2 - y1]
+    values = [values[0] / w, values[1] / h, values[2] / w, values[3] / h]
+    for (u, v), s in zip(uv_px, state):
+        values += [0.0, 0.0, 0] if s == 0 else [(u + 0.5) / w, (v + 0.5) / h, int(s)]
+    numbers = [f"{x:.{digits}f}" if isinstance(x, float) else str(x) for x in values]
+    return "0 " + " ".join(numbers)
+
+
 def yolo_pose_lines(item: LabelledImage, digits: int = 6) -> list[str]:
     """YOLO-pose label lines (20 columns) of ``item``; keypoints outside the image get ``0 0 0``."""
     from fishnb.detect.letterbox import CORNER_OFFSET_PX
-    from fishnb.synth.labels import label_line
 
     lines = []
     for box, uv, visibility in zip(item.boxes_px, item.keypoints_px, item.visibility):

@@ -6,6 +6,7 @@ points on the camera side of the glass) with NaN and a ``valid`` mask.
 """
 
 from fishnb.geometry.camera import Camera, distort, pixel_to_direction, project_in_air, undistort
+from fishnb.geometry.compare import compare_forward_projection
 from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve, epipolar_curve
 from fishnb.geometry.pinhole import fit_underwater_pinhole
 from fishnb.geometry.polynomial import project_polynomial
@@ -20,6 +21,7 @@ __all__ = [
     "Triangulation",
     "backproject",
     "closest_point",
+    "compare_forward_projection",
     "distance_to_curve",
     "distort",
     "epipolar_curve",

@@ -11,6 +11,7 @@ grad-friendly.  Points behind the camera give NaN and ``valid = False``.
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 # OpenCV's distortion vector lengths and their order:
@@ -38,10 +39,10 @@ class Camera(eqx.Module):
         n_dist: how many coefficients the source had (4, 5, 8, 12 or 14).
     """
 
-    K: Float[Array, "3 3"]
-    dist: Float[Array, "14"]
-    R_cam_world: Float[Array, "3 3"]
-    t_cam_world: Float[Array, "3"]
+    K: Float[ArrayLike, "3 3"]
+    dist: Float[ArrayLike, "14"]
+    R_cam_world: Float[ArrayLike, "3 3"]
+    t_cam_world: Float[ArrayLike, "3"]
     size: tuple[int, int] = eqx.field(static=True)
     n_dist: int = eqx.field(static=True, default=5)
 
@@ -85,7 +86,7 @@ def _tilt_matrix(tau_x, tau_y):
     return proj_z @ rot_xy
 
 
-def distort(dist: Float[Array, "14"], xy: Float[Array, "*batch 2"]) -> Float[Array, "*batch 2"]:
+def distort(dist: Float[ArrayLike, "14"], xy: Float[ArrayLike, "*batch 2"]) -> Float[Array, "*batch 2"]:
     """Apply OpenCV's distortion to normalised image points ``xy = (X/Z, Y/Z)``.
 
     ``x'' = x r(x) + tangential + thin prism`` with the rational radial factor
@@ -106,7 +107,7 @@ def distort(dist: Float[Array, "14"], xy: Float[Array, "*batch 2"]) -> Float[Arr
     return jnp.stack([xt, yt], axis=-1)
 
 
-def fold_radius(dist: Float[Array, "14"], r_max: float = 5.0, n_samples: int = 2000) -> Float[Array, ""]:
+def fold_radius(dist: Float[ArrayLike, "14"], r_max: float = 5.0, n_samples: int = 2000) -> Float[Array, ""]:
     """Radius (normalised units) where the radial distortion stops increasing.
 
     Beyond the fold, ``r (1 + k1 r^2 + ...) / (1 + k4 r^2 + ...)`` turns back
@@ -126,7 +127,7 @@ def fold_radius(dist: Float[Array, "14"], r_max: float = 5.0, n_samples: int = 2
 
 
 def undistort(
-    dist: Float[Array, "14"], xy_distorted: Float[Array, "*batch 2"]
+    dist: Float[ArrayLike, "14"], xy_distorted: Float[ArrayLike, "*batch 2"]
 ) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
     """Invert :func:`distort` by Newton's method on the 2x2 system.
 
@@ -177,7 +178,7 @@ def _newton_undistort_jvp(primals, tangents):
     return xy, _solve_2x2(col_x, col_y, d_distorted - moved)
 
 
-def pointwise_jacobian(f, xy: Float[Array, "*batch 2"]):
+def pointwise_jacobian(f, xy: Float[ArrayLike, "*batch 2"]):
     """Value and the two Jacobian columns of a map that acts on each 2-vector alone.
 
     One forward-mode pass per input axis gives the 2x2 Jacobian of every point
@@ -190,7 +191,7 @@ def pointwise_jacobian(f, xy: Float[Array, "*batch 2"]):
     return value, col_x, col_y
 
 
-def pixel_to_normalised(camera: Camera, uv_px: Float[Array, "*batch 2"]) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
+def pixel_to_normalised(camera: Camera, uv_px: Float[ArrayLike, "*batch 2"]) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
     """Undistorted normalised coordinates ``(X/Z, Y/Z)`` of pixels."""
     K = camera.K
     y = (uv_px[..., 1] - K[1, 2]) / K[1, 1]
@@ -198,7 +199,7 @@ def pixel_to_normalised(camera: Camera, uv_px: Float[Array, "*batch 2"]) -> tupl
     return undistort(camera.dist, jnp.stack([x, y], axis=-1))
 
 
-def normalised_to_pixel(camera: Camera, xy: Float[Array, "*batch 2"]) -> Float[Array, "*batch 2"]:
+def normalised_to_pixel(camera: Camera, xy: Float[ArrayLike, "*batch 2"]) -> Float[Array, "*batch 2"]:
     """Pixels of undistorted normalised coordinates (distortion, then ``K``)."""
     xd = distort(camera.dist, xy)
     K = camera.K
@@ -207,7 +208,7 @@ def normalised_to_pixel(camera: Camera, xy: Float[Array, "*batch 2"]) -> Float[A
     return jnp.stack([u, v], axis=-1)
 
 
-def direction_to_pixel(camera: Camera, d_world: Float[Array, "*batch 3"]) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
+def direction_to_pixel(camera: Camera, d_world: Float[ArrayLike, "*batch 3"]) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
     """Pixel seen along a world direction from the camera centre.
 
     Invalid when the direction points backwards or lies beyond the fold of the
@@ -226,12 +227,12 @@ def direction_to_pixel(camera: Camera, d_world: Float[Array, "*batch 3"]) -> tup
     return jnp.where(valid[..., None], uv, jnp.nan), valid
 
 
-def project_in_air(camera: Camera, p_world: Float[Array, "*batch 3"]) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
+def project_in_air(camera: Camera, p_world: Float[ArrayLike, "*batch 3"]) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
     """Pinhole projection (no refraction) of world points to pixels."""
     return direction_to_pixel(camera, p_world - camera.centre_world)
 
 
-def pixel_to_direction(camera: Camera, uv_px: Float[Array, "*batch 2"]) -> tuple[Float[Array, "*batch 3"], Bool[Array, "*batch"]]:
+def pixel_to_direction(camera: Camera, uv_px: Float[ArrayLike, "*batch 2"]) -> tuple[Float[Array, "*batch 3"], Bool[Array, "*batch"]]:
     """Unit world direction of the ray through each pixel (from the camera centre)."""
     xy, valid = pixel_to_normalised(camera, uv_px)
     d_cam = jnp.concatenate([xy, jnp.ones_like(xy[..., :1])], axis=-1)

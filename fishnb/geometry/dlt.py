@@ -27,6 +27,7 @@ from collections.abc import Mapping
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 from fishnb.geometry.camera import Camera
@@ -51,7 +52,7 @@ class DLTCamera(eqx.Module):
         size: image ``(width, height)`` in px, or None when unknown.
     """
 
-    coefficients: Float[Array, "11"]
+    coefficients: Float[ArrayLike, "11"]
     size: tuple[int, int] | None = eqx.field(static=True, default=None)
 
     @classmethod
@@ -84,12 +85,12 @@ class DLTCamera(eqx.Module):
         return -jnp.linalg.solve(P[:, :3], P[:, 3])
 
 
-def matrix_to_coefficients(P: Float[Array, "3 4"]) -> Float[Array, "11"]:
+def matrix_to_coefficients(P: Float[ArrayLike, "3 4"]) -> Float[Array, "11"]:
     """The 11 coefficients of a projection matrix, normalised so that ``P[2, 3] = 1``."""
     return (P / P[2, 3]).reshape(12)[:11]
 
 
-def dlt_project(camera: DLTCamera, p_world: Float[Array, "*batch 3"]) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
+def dlt_project(camera: DLTCamera, p_world: Float[ArrayLike, "*batch 3"]) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
     """Pixels of world points; NaN and ``valid = False`` behind the camera (``w <= 0``)."""
     P = camera.matrix
     h = p_world @ P[:, :3].T + P[:, 3]
@@ -99,7 +100,7 @@ def dlt_project(camera: DLTCamera, p_world: Float[Array, "*batch 3"]) -> tuple[F
     return jnp.where(valid[..., None], uv, jnp.nan), valid
 
 
-def dlt_backproject(camera: DLTCamera, uv_px: Float[Array, "*batch 2"]) -> Ray:
+def dlt_backproject(camera: DLTCamera, uv_px: Float[ArrayLike, "*batch 2"]) -> Ray:
     """Rays from the camera centre through pixels: direction ``M^-1 (u, v, 1)``, along which ``w`` grows."""
     P = camera.matrix
     homogeneous = jnp.concatenate([uv_px, jnp.ones_like(uv_px[..., :1])], -1)
@@ -167,8 +168,8 @@ def _gauss_newton(left, right, p0, uv_left, uv_right, steps):
 def dlt_triangulate(
     left: DLTCamera,
     right: DLTCamera,
-    uv_left: Float[Array, "*batch 2"],
-    uv_right: Float[Array, "*batch 2"],
+    uv_left: Float[ArrayLike, "*batch 2"],
+    uv_right: Float[ArrayLike, "*batch 2"],
     refine: bool = False,
     steps: int = REFINE_STEPS,
 ) -> Triangulation:
@@ -199,7 +200,7 @@ def dlt_triangulate(
     )
 
 
-def fit_dlt(p_world: Float[Array, "m 3"], uv_px: Float[Array, "m 2"], valid: Bool[Array, "m"] | None = None) -> Float[Array, "11"]:
+def fit_dlt(p_world: Float[ArrayLike, "m 3"], uv_px: Float[ArrayLike, "m 2"], valid: Bool[ArrayLike, "m"] | None = None) -> Float[Array, "11"]:
     """The 11 coefficients that best map world points to pixels, by linear least squares.
 
     The classic DLT calibration: each correspondence gives the two equations

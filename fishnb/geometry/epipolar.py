@@ -13,6 +13,7 @@ refinement.
 from typing import NamedTuple
 
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 from fishnb.geometry.camera import Camera
@@ -32,9 +33,9 @@ class EpipolarCurve(NamedTuple):
             (behind the camera centre when the source camera looks through air).
     """
 
-    points_px: Float[Array, "*batch n 2"]
-    valid: Bool[Array, "*batch n"]
-    depth_mm: Float[Array, "n"]
+    points_px: Float[ArrayLike, "*batch n 2"]
+    valid: Bool[ArrayLike, "*batch n"]
+    depth_mm: Float[ArrayLike, "n"]
 
 
 def sample_depths(depth_range_mm=DEPTH_RANGE_MM, n_samples: int = N_SAMPLES) -> Float[Array, "n"]:
@@ -48,7 +49,7 @@ def epipolar_curve(
     source_port: FlatPort | None,
     target: Camera,
     target_port: FlatPort | None,
-    uv_px: Float[Array, "*batch 2"],
+    uv_px: Float[ArrayLike, "*batch 2"],
     depth_range_mm=DEPTH_RANGE_MM,
     n_samples: int = N_SAMPLES,
 ) -> EpipolarCurve:
@@ -68,8 +69,8 @@ def epipolar_curve(
 
 
 def distance_to_curve(
-    curve: EpipolarCurve, uv_px: Float[Array, "*batch 2"]
-) -> tuple[Float[Array, "*batch"], Float[Array, "*batch 2"]]:
+    curve: EpipolarCurve, uv_px: Float[ArrayLike, "*pixels 2"]
+) -> tuple[Float[Array, "*table"], Float[Array, "*table 2"]]:  # table = broadcast(curves, pixels)
     """Distance from pixels to polylines, and the closest point on each.
 
     Batch shapes broadcast: ``curve.points_px`` of shape ``(*A, n, 2)`` and

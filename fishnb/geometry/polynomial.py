@@ -21,6 +21,7 @@ notebook 01 compare it with, in accuracy and speed.
 """
 
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 from fishnb.geometry.camera import Camera, direction_to_pixel
@@ -29,7 +30,7 @@ from fishnb.geometry.port import FlatPort, air_direction, incidence_plane
 DEGREE = 12
 
 
-def _polymul(a: Float[Array, "*batch m"], b: Float[Array, "*batch n"]) -> Float[Array, "*batch m+n-1"]:
+def _polymul(a: Float[ArrayLike, "*batch m"], b: Float[ArrayLike, "*batch n"]) -> Float[Array, "*batch m+n-1"]:
     """Product of batched polynomials, coefficients lowest degree first."""
     m, n = a.shape[-1], b.shape[-1]
     batch = jnp.broadcast_shapes(a.shape[:-1], b.shape[:-1])
@@ -65,7 +66,7 @@ def refraction_polynomial(port: FlatPort, h_air, h_water, radial) -> Float[Array
     return _polyadd(_polymul(rhs, rhs), -lhs)
 
 
-def polynomial_roots(coefficients: Float[Array, "*batch n"]) -> Array:
+def polynomial_roots(coefficients: Float[ArrayLike, "*batch n"]) -> Array:
     """Complex roots of batched polynomials by companion-matrix eigenvalues."""
     monic = coefficients[..., :-1] / coefficients[..., -1:]
     degree = monic.shape[-1]
@@ -77,7 +78,7 @@ def polynomial_roots(coefficients: Float[Array, "*batch n"]) -> Array:
 
 
 def project_polynomial(
-    camera: Camera, port: FlatPort, p_world: Float[Array, "*batch 3"]
+    camera: Camera, port: FlatPort, p_world: Float[ArrayLike, "*batch 3"]
 ) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
     """Pixels of water points via the degree-12 polynomial (reference for :func:`fishnb.geometry.port.project`)."""
     plane = incidence_plane(camera, port, p_world)

@@ -26,6 +26,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 from fishnb.geometry.camera import Camera, direction_to_pixel, pixel_to_direction
@@ -47,12 +48,12 @@ class FlatPort(eqx.Module):
         n_air, n_glass, n_water: refractive indices (``n_glass, n_water >= n_air``).
     """
 
-    normal: Float[Array, "3"]
-    distance: Float[Array, ""]
-    thickness: Float[Array, ""]
-    n_air: Float[Array, ""]
-    n_glass: Float[Array, ""]
-    n_water: Float[Array, ""]
+    normal: Float[ArrayLike, "3"]
+    distance: Float[ArrayLike, ""]
+    thickness: Float[ArrayLike, ""]
+    n_air: Float[ArrayLike, ""]
+    n_glass: Float[ArrayLike, ""]
+    n_water: Float[ArrayLike, ""]
 
     @classmethod
     def create(cls, normal=(0.0, 0.0, 1.0), distance=40.0, thickness=10.0, n_air=1.0, n_glass=1.5, n_water=1.333):
@@ -63,13 +64,13 @@ class FlatPort(eqx.Module):
 class Ray(NamedTuple):
     """Rays in water: they start on the water-side glass surface."""
 
-    origin: Float[Array, "*batch 3"]
-    direction: Float[Array, "*batch 3"]
-    valid: Bool[Array, "*batch"]
+    origin: Float[ArrayLike, "*batch 3"]
+    direction: Float[ArrayLike, "*batch 3"]
+    valid: Bool[ArrayLike, "*batch"]
 
 
 def refract(
-    d: Float[Array, "*batch 3"], normal: Float[Array, "3"], mu: Float[Array, ""]
+    d: Float[ArrayLike, "*batch 3"], normal: Float[ArrayLike, "3"], mu: Float[ArrayLike, ""]
 ) -> tuple[Float[Array, "*batch 3"], Bool[Array, "*batch"]]:
     """Snell's law in vector form.
 
@@ -91,7 +92,7 @@ def camera_glass_distance(camera: Camera, port: FlatPort) -> Float[Array, ""]:
     return port.distance - port.normal @ camera.centre_world
 
 
-def backproject(camera: Camera, port: FlatPort | None, uv_px: Float[Array, "*batch 2"]) -> Ray:
+def backproject(camera: Camera, port: FlatPort | None, uv_px: Float[ArrayLike, "*batch 2"]) -> Ray:
     """Rays in water for pixels (in air from the camera centre when ``port`` is None).
 
     Invalid (NaN) where the pixel cannot be undistorted, the ray runs parallel
@@ -119,7 +120,7 @@ def backproject(camera: Camera, port: FlatPort | None, uv_px: Float[Array, "*bat
     )
 
 
-def _safe_norm(v: Float[Array, "*batch 3"]) -> Float[Array, "*batch"]:
+def _safe_norm(v: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch"]:
     """Euclidean norm whose gradient at zero is zero instead of NaN."""
     sq = jnp.sum(v * v, axis=-1)
     positive = sq > 0.0
@@ -129,14 +130,14 @@ def _safe_norm(v: Float[Array, "*batch 3"]) -> Float[Array, "*batch"]:
 class IncidencePlane(NamedTuple):
     """A water point in the camera's plane-of-incidence coordinates."""
 
-    h_air: Float[Array, "*batch"]  # camera -> air-side surface, along the normal
-    h_water: Float[Array, "*batch"]  # water-side surface -> point, along the normal
-    radial_mm: Float[Array, "*batch"]  # point's distance from the normal line through the camera
-    radial_dir: Float[Array, "*batch 3"]  # unit direction of that offset (0 on the line)
-    valid: Bool[Array, "*batch"]
+    h_air: Float[ArrayLike, "*batch"]  # camera -> air-side surface, along the normal
+    h_water: Float[ArrayLike, "*batch"]  # water-side surface -> point, along the normal
+    radial_mm: Float[ArrayLike, "*batch"]  # point's distance from the normal line through the camera
+    radial_dir: Float[ArrayLike, "*batch 3"]  # unit direction of that offset (0 on the line)
+    valid: Bool[ArrayLike, "*batch"]
 
 
-def incidence_plane(camera: Camera, port: FlatPort, p_world: Float[Array, "*batch 3"]) -> IncidencePlane:
+def incidence_plane(camera: Camera, port: FlatPort, p_world: Float[ArrayLike, "*batch 3"]) -> IncidencePlane:
     """Decompose points into depth along the normal and radial offset from the camera's normal line."""
     v = p_world - camera.centre_world
     n = port.normal
@@ -172,14 +173,14 @@ def solve_air_slope(port: FlatPort, plane: IncidencePlane, steps: int = NEWTON_S
     return x
 
 
-def air_direction(port: FlatPort, plane: IncidencePlane, slope: Float[Array, "*batch"]) -> Float[Array, "*batch 3"]:
+def air_direction(port: FlatPort, plane: IncidencePlane, slope: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch 3"]:
     """Unit direction in air of the ray with ``tan(theta_air) = slope`` in the plane of incidence."""
     d = port.normal + slope[..., None] * plane.radial_dir
     return d / jnp.sqrt(1.0 + slope * slope)[..., None]
 
 
 def project(
-    camera: Camera, port: FlatPort | None, p_world: Float[Array, "*batch 3"], steps: int = NEWTON_STEPS
+    camera: Camera, port: FlatPort | None, p_world: Float[ArrayLike, "*batch 3"], steps: int = NEWTON_STEPS
 ) -> tuple[Float[Array, "*batch 2"], Bool[Array, "*batch"]]:
     """Exact pixels of points in water seen through the port (pinhole in air when ``port`` is None).
 

@@ -1,10 +1,11 @@
 """Rotations and unit vectors as unconstrained parameters, for least squares."""
 
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 from jaxtyping import Array, Float
 
 
-def rotvec_to_matrix(rotvec: Float[Array, "*batch 3"]) -> Float[Array, "*batch 3 3"]:
+def rotvec_to_matrix(rotvec: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch 3 3"]:
     """Rodrigues' formula ``R = I + sin(t) [k]x + (1 - cos(t)) [k]x^2``, exact and smooth at ``t = 0``."""
     theta2 = jnp.sum(rotvec * rotvec, axis=-1)
     small = theta2 < 1e-12
@@ -20,7 +21,7 @@ def rotvec_to_matrix(rotvec: Float[Array, "*batch 3"]) -> Float[Array, "*batch 3
     return eye + a[..., None, None] * skew + b[..., None, None] * (skew @ skew)
 
 
-def matrix_to_rotvec(R: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3"]:
+def matrix_to_rotvec(R: Float[ArrayLike, "*batch 3 3"]) -> Float[Array, "*batch 3"]:
     """Inverse of :func:`rotvec_to_matrix` through the unit quaternion (stable for all angles)."""
     trace = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
     candidates = jnp.stack(
@@ -45,7 +46,7 @@ def matrix_to_rotvec(R: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3"]:
     return v * scale[..., None]
 
 
-def tangent_basis(n: Float[Array, "3"]) -> Float[Array, "2 3"]:
+def tangent_basis(n: Float[ArrayLike, "3"]) -> Float[Array, "2 3"]:
     """Two unit vectors orthogonal to the unit vector ``n`` and to each other."""
     helper = jnp.where(jnp.abs(n[0]) < 0.9, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
     e1 = jnp.cross(n, helper)
@@ -53,7 +54,7 @@ def tangent_basis(n: Float[Array, "3"]) -> Float[Array, "2 3"]:
     return jnp.stack([e1, jnp.cross(n, e1)])
 
 
-def perturb_unit(n0: Float[Array, "3"], delta: Float[Array, "2"]) -> Float[Array, "3"]:
+def perturb_unit(n0: Float[ArrayLike, "3"], delta: Float[ArrayLike, "2"]) -> Float[Array, "3"]:
     """Unit vector reached from ``n0`` by the exponential map along ``delta`` in its tangent plane.
 
     Two unconstrained parameters for a direction on the sphere, as used for

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optimistix as optx
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 from fishnb.geometry.camera import Camera
@@ -29,10 +30,10 @@ class Triangulation(NamedTuple):
             front of both cameras (beyond both ports).
     """
 
-    p_world: Float[Array, "*batch 3"]
-    reprojection_px: Float[Array, "*batch 2"]
-    ray_gap_mm: Float[Array, "*batch"]
-    valid: Bool[Array, "*batch"]
+    p_world: Float[ArrayLike, "*batch 3"]
+    reprojection_px: Float[ArrayLike, "*batch 2"]
+    ray_gap_mm: Float[ArrayLike, "*batch"]
+    valid: Bool[ArrayLike, "*batch"]
 
 
 def closest_point(ray_a: Ray, ray_b: Ray) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch"], Bool[Array, "*batch"]]:
@@ -92,8 +93,8 @@ def triangulate(
     port_left: FlatPort | None,
     right: Camera,
     port_right: FlatPort | None,
-    uv_left: Float[Array, "*batch 2"],
-    uv_right: Float[Array, "*batch 2"],
+    uv_left: Float[ArrayLike, "*batch 2"],
+    uv_right: Float[ArrayLike, "*batch 2"],
     refine: bool = False,
     max_steps: int = 20,
 ) -> Triangulation:

@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 
@@ -37,13 +38,13 @@ class PointJacobians(NamedTuple):
         valid: the point could be triangulated.
     """
 
-    p_world: Float[Array, "n 3"]
-    jac_px: Float[Array, "n 3 4"]
-    jac_theta: Float[Array, "n 3 P"]
-    valid: Bool[Array, "n"]
+    p_world: Float[ArrayLike, "n 3"]
+    jac_px: Float[ArrayLike, "n 3 4"]
+    jac_theta: Float[ArrayLike, "n 3 P"]
+    valid: Bool[ArrayLike, "n"]
 
 
-def point_jacobians(point_fn, theta: Float[Array, "P"], uv_left: Float[Array, "n 2"], uv_right: Float[Array, "n 2"]) -> PointJacobians:
+def point_jacobians(point_fn, theta: Float[ArrayLike, "P"], uv_left: Float[ArrayLike, "n 2"], uv_right: Float[ArrayLike, "n 2"]) -> PointJacobians:
     """:class:`PointJacobians` of ``point_fn(theta, uv_left (2,), uv_right (2,)) -> (p_world (3,), valid)`` at every pixel pair.
 
     Invalid points get zero Jacobians (their pixels are replaced by the first
@@ -64,18 +65,18 @@ def point_jacobians(point_fn, theta: Float[Array, "P"], uv_left: Float[Array, "n
     return PointJacobians(jnp.where(valid[:, None], p_world, jnp.nan), zero(jac_px), zero(jac_theta), valid)
 
 
-def pixel_variances(sd_left_px: Float[Array, "*batch"], sd_right_px: Float[Array, "*batch"]) -> Float[Array, "*batch 4"]:
+def pixel_variances(sd_left_px: Float[ArrayLike, "*batch"], sd_right_px: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch 4"]:
     """Diagonal of the pixel covariance ``(σ_l², σ_l², σ_r², σ_r²)`` (px²)."""
     left, right = jnp.square(sd_left_px), jnp.square(sd_right_px)
     return jnp.stack([left, left, right, right], axis=-1)
 
 
-def pixel_covariance(jac_px: Float[Array, "*batch 3 4"], variances_px2: Float[Array, "*batch 4"]) -> Float[Array, "*batch 3 3"]:
+def pixel_covariance(jac_px: Float[ArrayLike, "*batch 3 4"], variances_px2: Float[ArrayLike, "*batch 4"]) -> Float[Array, "*batch 3 3"]:
     """``Σ^u = J_u diag(σ²) J_uᵀ`` (mm²): the point covariance from pixel noise alone."""
     return jnp.einsum("...ik,...k,...jk->...ij", jac_px, variances_px2, jac_px)
 
 
-def rig_covariance(jac_theta: Float[Array, "*batch 3 P"], cov_theta: Float[Array, "P P"]) -> Float[Array, "*batch 3 3"]:
+def rig_covariance(jac_theta: Float[ArrayLike, "*batch 3 P"], cov_theta: Float[ArrayLike, "P P"]) -> Float[Array, "*batch 3 3"]:
     """``J_θ Σ_θ J_θᵀ`` (mm²): the point covariance from the rig's uncertainty alone."""
     return jnp.einsum("...ik,kl,...jl->...ij", jac_theta, cov_theta, jac_theta)
 
@@ -83,11 +84,11 @@ def rig_covariance(jac_theta: Float[Array, "*batch 3 P"], cov_theta: Float[Array
 class LengthVariance(NamedTuple):
     """The two parts of a length's variance (mm²), which add up to ``σ_L²``."""
 
-    keypoints_mm2: Float[Array, "*batch"]
-    rig_mm2: Float[Array, "*batch"]
+    keypoints_mm2: Float[ArrayLike, "*batch"]
+    rig_mm2: Float[ArrayLike, "*batch"]
 
     @property
-    def sd_mm(self) -> Float[Array, "*batch"]:
+    def sd_mm(self) -> Float[ArrayLike, "*batch"]:
         # ** keeps numpy parts numpy: an eager jnp call compiles once per array size
         return (self.keypoints_mm2 + self.rig_mm2) ** 0.5
 
@@ -104,7 +105,7 @@ def length_gradient(a: PointJacobians, b: PointJacobians) -> Float[Array, "n P"]
 
 
 def length_variance(
-    a: PointJacobians, b: PointJacobians, variances_a_px2: Float[Array, "n 4"], variances_b_px2: Float[Array, "n 4"], cov_theta: Float[Array, "P P"]
+    a: PointJacobians, b: PointJacobians, variances_a_px2: Float[ArrayLike, "n 4"], variances_b_px2: Float[ArrayLike, "n 4"], cov_theta: Float[ArrayLike, "P P"]
 ) -> LengthVariance:
     """Variance of ``|p_a - p_b|`` from the pixel noise of both ends and the shared rig (module docstring)."""
     e = length_direction(a, b)

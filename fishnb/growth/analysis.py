@@ -17,8 +17,9 @@ from fishnb.growth.fit import (
     GrowthFit, IdentifiabilityLimits, LinearFit, fit_linear, fit_von_bertalanffy, held_out_linear, held_out_von_bertalanffy,
 )
 from fishnb.growth.sessions import SessionOptions, Sessions, summarise_sessions
-from fishnb.growth.table import MeasurementFilters, apply_filters
+from fishnb.growth.table import apply_filters
 from fishnb.growth.tracks import TrackOptions, link_tracks, track_lengths
+from fishnb.stereo.filters import MeasurementFilters
 
 POOLED = "all groups pooled"
 
@@ -67,6 +68,7 @@ class GrowthAnalysis:
     comparison: pd.DataFrame | None
     first_session: str
     not_measured: dict = field(default_factory=dict)  # rows that are no measurement, by reason
+    filtered_sessions: dict = field(default_factory=dict)  # sessions whose every measurement the filters removed: {session: measured rows}
 
     @property
     def anomalies(self) -> list[Anomaly]:
@@ -126,5 +128,7 @@ def analyse_growth(table: pd.DataFrame, options: GrowthOptions = GrowthOptions()
         overall, comparison = fit_group(POOLED, pooled, options), compare_groups(groups)
     first = table.loc[table["measured"]].sort_values("session_time")["session"].iloc[0]
     not_measured = table.loc[~table["measured"], "not_measured"].value_counts().to_dict() if "not_measured" in table else {}
+    measured_per_session = table.loc[table["measured"], "session"].value_counts()
+    filtered_sessions = {str(s): int(n) for s, n in measured_per_session.sort_index().items() if s not in set(used["session"])}
     return GrowthAnalysis(options, len(table), int(table["measured"].sum()), filtered_out, used, tracks, sessions, groups, overall, comparison, first,
-                          {str(k): int(v) for k, v in not_measured.items()})
+                          {str(k): int(v) for k, v in not_measured.items()}, filtered_sessions)

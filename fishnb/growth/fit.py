@@ -36,6 +36,8 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from fishnb.padding import padded_size
+
 PARAMETERS = ("L_inf_mm", "k_per_day", "t0_day")
 PAD_SESSIONS = 8
 # Rows (fit + leave-one-out + bootstrap refits) are padded to at least this
@@ -124,7 +126,7 @@ def fit_rows(day, length_mm, sd_mm, mask=None):
     weight = np.where(np.isfinite(weight) & np.isfinite(length_mm), weight, 0.0)
     padded = PAD_SESSIONS * max(1, math.ceil(n / PAD_SESSIONS))
     # Extra rows repeat the first (a vmapped while loop runs until its slowest row is done).
-    extra = np.zeros(max(MIN_ROWS, 1 << (rows - 1).bit_length()) - rows, int)
+    extra = np.zeros(padded_size(rows, MIN_ROWS) - rows, int)
     pad = lambda values: np.pad(np.concatenate([values, values[extra]]), ((0, 0), (0, padded - n)))
     theta, converged, edge = _fit_rows(
         jnp.asarray(np.pad(np.asarray(day, float), (0, padded - n))),

@@ -1,4 +1,5 @@
-"""Writing a growth analysis: ``growth_fit.json``, ``sessions.csv``, ``tracks.csv``, figures, ``report.md``.
+"""A growth analysis in words and tables: ``growth_fit.json``, ``sessions.csv``, ``tracks.csv``, ``report.md``
+(written with the figures by :func:`fishnb.results.write_growth_outputs`).
 
 ``growth_fit.json`` (``fishnb_growth: 1``) holds, for the whole table (groups
 pooled when there are several): ``model`` (the one to believe:
@@ -10,17 +11,19 @@ pooled when there are several): ``model`` (the one to believe:
 ``spread`` (the median over the fitted sessions of the measurement error and
 the real size variation between fish, and the share of the variance that is
 measurement error, :func:`fishnb.growth.sessions.variance_components`),
+``filtered_sessions`` (sessions whose every measurement the filters removed),
 ``anomalies`` and ``warnings`` in words; per group the same under ``groups``
 and the differences under ``comparison``.
 """
 
 import math
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 
 from fishnb.growth.fit import PARAMETERS
+
+__all__ = ["OUTPUT_FILES", "fit_lines", "growth_fit_dict", "report_markdown", "sessions_table", "summary_lines"]
+
 
 FORMAT_VERSION = 1
 SPREAD_COLUMNS = ("measurement_sd_mm", "between_fish_sd_mm", "measurement_share")
@@ -83,6 +86,7 @@ def growth_fit_dict(analysis) -> dict:
         "fishnb_growth": FORMAT_VERSION, "scope": analysis.overall.group, "first_session": analysis.first_session,
         "time": "days since the first session", **group_fields(analysis.overall),
         "rows": analysis.n_rows, "measured_rows": analysis.n_measured, "not_measured": analysis.not_measured, "filtered_out": analysis.filtered_out,
+        "filtered_sessions": analysis.filtered_sessions,
         "filters": options.filters.as_dict(), "tracking": options.tracks.as_dict(), "sessions_options": options.sessions.as_dict(),
         "fit_bootstrap": options.fit_bootstrap, "absolute_sigma": options.absolute_sigma,
     }
@@ -149,10 +153,14 @@ def summary_lines(analysis) -> list[str]:
         f"tracks: {len(tracks)} ({int((tracks['n_measurements'] > 1).sum())} linked over several frames, "
         f"{int((tracks['n_measurements'] == 1).sum())} single measurements)",
     ]
+    lines += [f"session {s}: the filters removed all {n} measured rows: no tracks, left out" for s, n in analysis.filtered_sessions.items()]
+    ci = f"{100 * analysis.options.sessions.ci:.0f} % bootstrap interval"
     for name, growth in analysis.groups.items():
         if len(analysis.groups) > 1:
             lines.append(f"group {name}:")
         indent = "  " if len(analysis.groups) > 1 else ""
+        fitted = int(growth.sessions["in_fit"].sum())
+        lines.append(f"{indent}{len(growth.sessions)} sessions with tracks, {fitted} fitted (median length, {ci}, IQR):")
         for row in growth.sessions.itertuples():
             lines.append(f"{indent}{row.session} (day {row.day:.0f}): {row.n_tracks} tracks, median {row.median_mm:.1f} mm "
                          f"[{row.median_ci_low_mm:.1f}, {row.median_ci_high_mm:.1f}], IQR {row.iqr_mm:.1f} mm" + _spread_text(row) + ("" if row.in_fit else "  (not fitted)"))
@@ -199,30 +207,3 @@ def report_markdown(analysis, figures: dict) -> str:
 
 
 OUTPUT_FILES = ("growth_fit.json", "sessions.csv", "tracks.csv", "growth_curve.png", "distributions.png", "parameters.png", "report.md")
-
-
-def write_growth_outputs(analysis, out: str | Path) -> dict:
-    """Write :data:`OUTPUT_FILES` into ``out`` (each atomically; ``parameters.png`` with a bootstrap only); returns ``{name: path}``."""
-    import matplotlib.pyplot as plt
-
-    from fishnb import plotting
-    from fishnb.output import save_figure, write_json, write_table, write_text
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    fit, sessions, tracks, curve, distributions, parameters, report = OUTPUT_FILES
-    paths = {name: out / name for name in (fit, sessions, tracks)}
-    write_json(paths[fit], growth_fit_dict(analysis), indent=1)
-    write_table(sessions_table(analysis), paths[sessions])
-    write_table(analysis.tracks, paths[tracks])
-    figures = {
-        "Growth curve": (curve, plotting.plot_growth(analysis)),
-        "Length distributions per session": (distributions, plotting.plot_session_distributions(analysis)),
-    }
-    if analysis.overall.von_bertalanffy is not None and analysis.overall.von_bertalanffy.bootstrap is not None:
-        figures["L_inf and k: how well they are separated"] = (parameters, plotting.plot_growth_parameters(analysis.overall.von_bertalanffy))
-    for title, (name, figure) in figures.items():
-        paths[name] = save_figure(figure, out / name, dpi=110)
-        plt.close(figure)
-    paths[report] = write_text(out / report, report_markdown(analysis, {title: name for title, (name, _) in figures.items()}))
-    return paths

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from fishnb.keypoints import QUALITY_CLASSES
+from fishnb.keypoints import QUALITY_CLASSES, axis_angle_deg
 from fishnb.synth.population import GrowthModel, draw_population, population_table, session_dates, session_days
 
 OUTLIER_FACTOR = {"high": 1.0, "medium": 2.5, "low": 6.0}
@@ -136,7 +136,7 @@ def observe(rng, true_length_mm, centre_mm, heading, simulation: MeasurementSimu
     None.  Missed fish get ``status = dropped`` and no length.
     """
     n = len(true_length_mm)
-    angle_deg = np.degrees(np.arccos(np.clip(np.abs(heading[:, 2]), 0.0, 1.0)))
+    angle_deg = axis_angle_deg(heading, (0.0, 0.0, 1.0))  # the optical axis of the simulated camera
     sine = np.sin(np.radians(angle_deg))
     if quality is None:
         score = (angle_deg[None] - 30.0) / 15.0 + rng.normal(0, 1, (2, n))

@@ -20,14 +20,14 @@ Session dates are read strictly (:func:`fishnb.validate.parse_timestamp`);
 one instant written in two time zones is one session.
 """
 
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.keypoints import KEYPOINTS
+from fishnb.stereo.filters import MeasurementFilters, filter_masks, first_failures, passes_all
 from fishnb.validate import check_distinct, parse_timestamp
 
 REQUIRED_COLUMNS = ("session", "length_mm")
@@ -38,7 +38,6 @@ NUMERIC_COLUMNS = (
 FILE_GROUPS = "file"
 # No fish measured in an aquarium is longer: beyond this a length is an error (units, a wrong match), not a fish.
 MAX_LENGTH_MM = 1000.0
-SIDES = ("left", "right")
 
 
 def read_measurements(paths, group: str | None = None) -> pd.DataFrame:
@@ -187,55 +186,13 @@ def _derived_clips(table: pd.DataFrame) -> pd.Series:
     return clips
 
 
-@dataclass(frozen=True)
-class MeasurementFilters:
-    """Which measurements count (the paper's defaults, Sec. 3.2); ``None`` switches a filter off.
-
-    A filter whose columns are absent or empty in a row lets the row pass
-    (nothing to judge it by).
-    """
-
-    min_quality: str | None = "high"  # both views at least this class
-    min_box_aspect: float | None = 1.5  # box width/height in both views
-    min_direction_angle_deg: float | None = 45.0  # mouth->tail line vs optical axis
-    max_reprojection_px: float | None = None
-
-    def as_dict(self) -> dict:
-        return asdict(self)
-
-
 def apply_filters(table: pd.DataFrame, filters: MeasurementFilters) -> tuple[pd.DataFrame, dict]:
-    """Measured rows that pass ``filters``, and how many each filter removed (a row counts for the first it fails)."""
+    """Measured rows that pass ``filters`` (:func:`fishnb.stereo.filters.filter_masks`; a filter whose columns are absent or
+    empty in a row lets the row pass), and how many each filter removed (a row counts for the first it fails)."""
     measured = table[table["measured"]]
-    failed = {}
-    remaining = pd.Series(True, index=measured.index)
-    for name, passes in _filter_tests(measured, filters).items():
-        failed[name] = int((remaining & ~passes).sum())
-        remaining &= passes
-    return measured[remaining].copy(), failed
-
-
-def _filter_tests(table: pd.DataFrame, filters: MeasurementFilters) -> dict:
-    tests = {}
-    if filters.min_quality is not None:
-        if filters.min_quality not in QUALITY_CLASSES:
-            raise FishnbInputError(f"minimum quality must be one of {', '.join(QUALITY_CLASSES)}, not {filters.min_quality!r}")
-        rank = {q: i for i, q in enumerate(QUALITY_CLASSES)}
-        need = rank[filters.min_quality]
-        ok = pd.Series(True, index=table.index)
-        for side in SIDES:
-            if f"quality_{side}" in table.columns:
-                level = table[f"quality_{side}"].astype(str).str.strip().map(rank)
-                ok &= level.isna() | (level >= need)
-        tests["quality"] = ok
-    if filters.min_box_aspect is not None:
-        ok = pd.Series(True, index=table.index)
-        for side in SIDES:
-            if f"box_aspect_{side}" in table.columns:
-                ok &= ~(table[f"box_aspect_{side}"] < filters.min_box_aspect)
-        tests["box_aspect"] = ok
-    if filters.min_direction_angle_deg is not None and "direction_angle_deg" in table.columns:
-        tests["direction"] = ~(table["direction_angle_deg"] < filters.min_direction_angle_deg)
-    if filters.max_reprojection_px is not None and "reprojection_px" in table.columns:
-        tests["reprojection"] = ~(table["reprojection_px"] > filters.max_reprojection_px)
-    return tests
+    column = lambda name: measured[name].to_numpy() if name in measured.columns else None
+    masks = filter_masks(
+        filters, len(measured), column("quality_left"), column("quality_right"), column("box_aspect_left"), column("box_aspect_right"),
+        column("direction_angle_deg"), column("reprojection_px"),
+    )
+    return measured[passes_all(masks, len(measured))].copy(), first_failures(masks, len(measured))

@@ -3,6 +3,8 @@
 from dataclasses import dataclass, replace
 
 from fishnb.errors import FishnbInputError
+from fishnb.geometry.epipolar import DEPTH_RANGE_MM
+from fishnb.stereo.filters import MeasurementFilters
 
 COMPONENTS = ("Qu", "Te", "Di")
 
@@ -15,10 +17,12 @@ class PipelineConfig:
     detection's keypoints again in a full-resolution crop (:mod:`fishnb.detect.topdown`);
     it runs with the detector, so it is switched apart from the filters.
     Components (the paper's abbreviations): ``Qu`` keep only fish whose
-    predicted quality is ``high`` in both images; ``Te`` refine the right
+    predicted quality is at least ``min_quality`` (``high``) in both images; ``Te`` refine the right
     keypoints by template matching along the epipolar curve; ``Di`` drop
     fish with a box aspect ``w / h < min_aspect`` or whose mouth -> caudal-fin
     line is less than ``min_axis_angle_deg`` from the optical axis.
+    :attr:`filters` is the one filter type (:mod:`fishnb.stereo.filters`)
+    these switches and thresholds make.
 
     ``matching`` (see :mod:`fishnb.stereo.matching`): ``"paper"`` is the
     paper's cost ``L = (Lp + Ls + Lk) / 3`` with ``Lp`` the box centre's
@@ -40,7 +44,7 @@ class PipelineConfig:
     epipolar_cap_px: float = 150.0
     keypoint_epipolar_cap_px: float = 20.0
     max_cost: float = float("inf")
-    depth_range_mm: tuple[float, float] = (10.0, 1500.0)
+    depth_range_mm: tuple[float, float] = DEPTH_RANGE_MM
     # Keypoint refinement: 21 x 21 template, +-30 px search, <= 5 px from the epipolar curve.
     template_px: int = 21
     search_px: int = 30
@@ -55,7 +59,7 @@ class PipelineConfig:
     across_min_gain: float = 0.05  # leave the curve (<= band_px) only where that raises the correlation by this much
     min_curve_score: float = 0.8  # the curve search keeps the detector's keypoint below this correlation
     # Filters.
-    keep_quality: tuple[str, ...] = ("high",)
+    min_quality: str = "high"
     min_aspect: float = 1.5
     min_axis_angle_deg: float = 45.0
     # Beyond the paper: drop matches whose five keypoints do not meet in 3D
@@ -63,6 +67,16 @@ class PipelineConfig:
     max_reprojection_px: float | None = None
     # Triangulation: polish each 3D keypoint on its reprojection error.
     refine_points: bool = False
+
+    @property
+    def filters(self) -> MeasurementFilters:
+        """The filters these switches and thresholds make: [Qu] and [Di] as switched, the reprojection test as set."""
+        return MeasurementFilters(
+            min_quality=self.min_quality if self.quality_filter else None,
+            min_box_aspect=self.min_aspect if self.direction_filter else None,
+            min_direction_angle_deg=self.min_axis_angle_deg if self.direction_filter else None,
+            max_reprojection_px=self.max_reprojection_px,
+        )
 
     @property
     def components(self) -> str:

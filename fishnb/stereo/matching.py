@@ -31,7 +31,8 @@ import equinox as eqx
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve, epipolar_curve
+from fishnb.geometry.epipolar import DEPTH_RANGE_MM, EpipolarCurve, distance_to_curve, epipolar_curve
+from fishnb.padding import pad_rows, padded_size
 from fishnb.stereo.config import PipelineConfig
 
 
@@ -65,17 +66,6 @@ class Matches(NamedTuple):
 MATCHING = ("paper", "keypoints")
 
 
-def padded_size(n: int, minimum: int = 16) -> int:
-    """The next power of two >= ``n`` (at least ``minimum``): few distinct shapes, few JAX compilations."""
-    return max(minimum, 1 << max(int(n) - 1, 0).bit_length())
-
-
-def pad_rows(values: np.ndarray, size: int, fill: float = 0.0) -> np.ndarray:
-    out = np.full((size, *values.shape[1:]), fill, dtype=float)
-    out[: len(values)] = values
-    return out
-
-
 @eqx.filter_jit
 def _distances(source, source_port, target, target_port, uv_source, uv_target, rows, cols, depth_range_mm, n_samples):
     curve = epipolar_curve(source, source_port, target, target_port, uv_source, depth_range_mm, n_samples)
@@ -83,15 +73,7 @@ def _distances(source, source_port, target, target_port, uv_source, uv_target, r
     return distance_to_curve(picked, uv_target[cols])[0]
 
 
-def _padded_pairs(n: int) -> int:
-    """The smallest of 256, 1024, 4096, ... that holds ``n`` pairs."""
-    size = 256
-    while size < n:
-        size *= 4
-    return size
-
-
-def epipolar_distances(rig, uv_left: np.ndarray, uv_right: np.ndarray, rows: np.ndarray, cols: np.ndarray, depth_range_mm=(10.0, 1500.0), n_samples: int = 64) -> np.ndarray:
+def epipolar_distances(rig, uv_left: np.ndarray, uv_right: np.ndarray, rows: np.ndarray, cols: np.ndarray, depth_range_mm=DEPTH_RANGE_MM, n_samples: int = 64) -> np.ndarray:
     """``(C, *K)`` distances (px) of right pixels ``uv_right[cols]`` from the epipolar curves of left pixels ``uv_left[rows]``.
 
     ``uv_left`` is ``(L, *K, 2)``, ``uv_right`` ``(R, *K, 2)``: pixel ``k`` of
@@ -109,14 +91,14 @@ def epipolar_distances(rig, uv_left: np.ndarray, uv_right: np.ndarray, rows: np.
         return np.zeros((0, *uv_left.shape[1:-1]))
     left = pad_rows(np.nan_to_num(uv_left), padded_size(len(uv_left), 64))
     right = pad_rows(np.nan_to_num(uv_right), padded_size(len(uv_right), 64))
-    size = _padded_pairs(len(rows))
+    size = padded_size(len(rows), 256, growth=4)
     picked_rows, picked_cols = pad_rows(rows, size).astype(int), pad_rows(cols, size).astype(int)
     distances = _distances(*rig.view("left"), *rig.view("right"), left, right, picked_rows, picked_cols, tuple(depth_range_mm), n_samples)
     found = np.isfinite(uv_left[rows]).all(-1) & np.isfinite(uv_right[cols]).all(-1)
     return np.where(found, np.asarray(distances)[: len(rows)], np.nan)
 
 
-def epipolar_distance_table(rig, uv_left: np.ndarray, uv_right: np.ndarray, depth_range_mm=(10.0, 1500.0), n_samples: int = 64) -> np.ndarray:
+def epipolar_distance_table(rig, uv_left: np.ndarray, uv_right: np.ndarray, depth_range_mm=DEPTH_RANGE_MM, n_samples: int = 64) -> np.ndarray:
     """``(L, R, *K)``: :func:`epipolar_distances` for every pair of left and right detections.
 
     Only the ``L R`` real pairs are measured (padded as :func:`epipolar_distances`

@@ -7,18 +7,19 @@ detections (boxes, scores, quality), the keypoints used in both images, the
 standard error (:mod:`fishnb.stereo.uncertainty`).
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 
-from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
+from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, QUALITY_CLASSES, axis_angle_deg, fish_length, quality_names
+from fishnb.padding import pad_rows, padded_size
 from fishnb.stereo.config import PipelineConfig
-from fishnb.stereo.filters import axis_angle_deg, box_aspect, drop_reasons
-from fishnb.stereo.matching import Matches, match, pad_rows, padded_size
+from fishnb.stereo.filters import box_aspect, drop_reasons, filter_masks, passes_all
+from fishnb.stereo.matching import Matches, match
 from fishnb.stereo.refine import band_mask, refine_keypoints
 from fishnb.stereo.uncertainty import fish_uncertainty, keypoint_sd_px, uncertainty_columns
 from fishnb.timing import StageTimer
-
-MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
 
 
 def keypoint_curves(rig, uv_left: np.ndarray, config: PipelineConfig):
@@ -48,12 +49,6 @@ def triangulate_keypoints(rig, uv_left: np.ndarray, uv_right: np.ndarray, refine
     return points, np.where(count > 0, rms, np.nan), valid
 
 
-def _quality_names(detections) -> np.ndarray:
-    if detections.quality_prob.shape[1] == 0:
-        return np.full(len(detections), "unknown", dtype=object)
-    return np.asarray(QUALITY_CLASSES, dtype=object)[detections.quality_prob.argmax(axis=1)]
-
-
 def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: PipelineConfig = PipelineConfig(), timer: StageTimer | None = None, pair: str = "", matches: Matches | None = None, mask_fn=band_mask) -> pd.DataFrame:
     """Measure the fish of one stereo pair.
 
@@ -67,11 +62,12 @@ def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: Pipe
     i, j = matches.left, matches.right
     uv_left = left.keypoints_px[i]
     uv_right = right.keypoints_px[j].copy()
-    quality_left, quality_right = _quality_names(left)[i], _quality_names(right)[j]
+    quality_left, quality_right = quality_names(left.quality_prob)[i], quality_names(right.quality_prob)[j]
     aspect_left, aspect_right = box_aspect(left.boxes_px[i]), box_aspect(right.boxes_px[j])
     refined = np.zeros(uv_right.shape[:2], bool)
     # Fish that [Qu] or the box test of [Di] drop whatever their keypoints are not refined.
-    survivors = np.array(drop_reasons(quality_left, quality_right, aspect_left, aspect_right, np.full(len(i), 90.0), np.ones(len(i), bool), config)) == ""
+    before = replace(config.filters, min_direction_angle_deg=None, max_reprojection_px=None)
+    survivors = passes_all(filter_masks(before, len(i), quality_left, quality_right, aspect_left, aspect_right), len(i))
     if config.template_refinement and survivors.any():
         with timer.stage("refine"):
             curves_px, curves_valid = keypoint_curves(rig, uv_left[survivors], config)
@@ -84,16 +80,16 @@ def measure_pair(rig, left, right, gray_left=None, gray_right=None, config: Pipe
         spread = uncertainty_columns(fish_uncertainty(rig, uv_left, uv_right, sd_left, sd_right), sd_left, sd_right)
     with timer.stage("filter"):
         measurable = valid[:, MOUTH] & valid[:, CAUDAL]
-        length = np.linalg.norm(points[:, MOUTH] - points[:, CAUDAL], axis=-1)
-        angle = axis_angle_deg(points[:, MOUTH], points[:, CAUDAL], np.asarray(rig.left.optical_axis_world))
-        reasons = drop_reasons(quality_left, quality_right, aspect_left, aspect_right, angle, measurable, config, rms)
-        kept = np.array([reason == "" for reason in reasons], bool)
+        length = fish_length(points)
+        angle = axis_angle_deg(points[:, CAUDAL] - points[:, MOUTH], np.asarray(rig.left.optical_axis_world))
+        reasons = drop_reasons(quality_left, quality_right, aspect_left, aspect_right, angle, measurable, config.filters, rms)
+        kept_fish = np.array([reason == "" for reason in reasons], bool)
     columns = {
         "pair": pair,
         "fish": [f"{pair}:{n}" for n in range(len(i))],
-        "length_mm": np.where(kept, length, np.nan),
+        "length_mm": np.where(kept_fish, length, np.nan),
         "length_sd_mm": np.where(measurable, spread.pop("length_sd_mm"), np.nan),
-        "status": np.where(kept, "measured", "dropped"),
+        "status": np.where(kept_fish, "measured", "dropped"),
         "reason": reasons,
         "components": config.components,
         "left_detection": i,

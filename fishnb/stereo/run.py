@@ -23,9 +23,7 @@ from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import measure_pair
 from fishnb.stereo.refine import to_gray
 from fishnb.timing import StageTimer
-from fishnb.validate import parse_timestamp, read_image
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+from fishnb.validate import image_files, parse_timestamp, read_image
 
 
 @dataclass(frozen=True)
@@ -42,7 +40,7 @@ class StereoPair:
 
 
 def _images(folder: Path) -> dict[str, Path]:
-    return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
+    return {p.stem: p for p in image_files(folder)}
 
 
 def find_pairs(folder: str | Path) -> list[StereoPair]:

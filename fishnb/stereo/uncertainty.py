@@ -27,8 +27,8 @@ import numpy as np
 
 from fishnb.calibration.covariance import point_at, rig_covariance, rig_model, rig_parameters
 from fishnb.geometry import uncertainty as propagation
-from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO
-from fishnb.stereo.matching import pad_rows, padded_size
+from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH
+from fishnb.padding import pad_rows, padded_size
 
 # The detector without the keypoint stage sees the image at 0.42x (2.4 image px
 # per network px), and its keypoints miss by a share of the fish's size that
@@ -38,7 +38,6 @@ from fishnb.stereo.matching import pad_rows, padded_size
 # median error / box diagonal goes from 0.18 at conf 0.5-0.8 to 0.08 above
 # 0.98.  Its tail (head-tail swaps, errors of a whole fish) is far heavier
 # than a Gaussian's: these are the errors of a typical keypoint, not a bound.
-MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
 DETECTOR_SD_SHARE = 0.32  # per-axis sd / box diagonal / sqrt(1 - conf)
 DETECTOR_MIN_SHARE = 0.055  # per-axis sd / box diagonal of the most confident keypoints
 

@@ -27,8 +27,10 @@ import pandas as pd
 
 from fishnb import __version__, compilation_cache, output
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
-from fishnb.rig import StereoRig, save_rig
+from fishnb.formats.rig_file import save_rig
+from fishnb.formats.yolo import label_line
+from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, QUALITY_CLASSES, axis_angle_deg, fish_length
+from fishnb.rig import StereoRig
 from fishnb.synth import labels, quality, render, sensor, swim
 from fishnb.synth.fish import FishLook, random_height, random_look
 from fishnb.synth.pair import SIDES, Clip, make_clip, render_pair
@@ -204,11 +206,10 @@ def _truth_rows(name, session_date, clip, frame, time_s, result, fish_ids, body_
     if not shown:
         return pd.DataFrame(columns=TRUTH_COLUMNS)
     kp = result.keypoints[shown]
-    axis = kp[:, 0] - kp[:, -1]
-    length = np.linalg.norm(axis, axis=1)
+    axis = kp[:, MOUTH] - kp[:, CAUDAL]
+    length = fish_length(kp)
     direction = axis / length[:, None]
-    optical = np.asarray(rig.left.optical_axis_world)
-    angle = np.degrees(np.arccos(np.clip(np.abs(direction @ optical), 0, 1)))
+    angle = axis_angle_deg(axis, np.asarray(rig.left.optical_axis_world))
     speed = np.linalg.norm(result.velocity[shown], axis=1)
     repeat = lambda values: np.repeat(np.asarray(values), len(KEYPOINTS))
     table = {
@@ -246,7 +247,7 @@ def _label_files(out: Path, name: str, result, fish_ids, sizes) -> dict:
             if not t.labelled:
                 continue
             state = np.where(~t.inside, 0, np.where(t.visible, 2, 1))
-            lines.append(labels.label_line(t.box, t.uv_px, state, sizes[side]))
+            lines.append(label_line(t.box, t.uv_px, state, sizes[side]))
             qualities.append((t.quality, fish_ids[i]))
         labels.write_labels(out / "labels" / side / f"{name}.txt", lines, qualities)
         counts[side] = len(lines)

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fishnb.keypoints import KEYPOINTS
+from fishnb.keypoints import KEYPOINTS, fish_length
 from fishnb.synth.keypoints import BODY_FRACTIONS
 from fishnb.synth.vectors import cross
 
@@ -140,8 +140,7 @@ def eye_centres(pose: FishPose) -> np.ndarray:
 
 def chord_length(pose: FishPose) -> np.ndarray:
     """Mouth -> caudal-fin distance (mm): the length fishnb measures (shorter than ``L`` when bent)."""
-    points = keypoints(pose)
-    return np.linalg.norm(points[:, 0] - points[:, -1], axis=-1)
+    return fish_length(keypoints(pose))
 
 
 class FishMesh(NamedTuple):

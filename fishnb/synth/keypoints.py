@@ -101,7 +101,7 @@ def write_keypoint_sample(out, rig, n_fish: int = 12, seed: int = 0, noise_px: f
     from pathlib import Path
 
     from fishnb.output import write_table
-    from fishnb.rig import save_rig
+    from fishnb.formats.rig_file import save_rig
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

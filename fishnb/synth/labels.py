@@ -1,6 +1,6 @@
 """YOLO-pose label files, their quality sidecars and the ultralytics dataset yaml.
 
-One line per fish: ``0 cx cy w h`` then ``x y v`` for the five keypoints
+One line per fish (written by :func:`fishnb.formats.yolo.label_line`): ``0 cx cy w h`` then ``x y v`` for the five keypoints
 (DESIGN order), all normalised by the image size with ultralytics' pixel
 convention (0 = the left edge of the image): ``x = (u + 0.5) / width`` for a
 fishnb pixel ``u`` (0 = the centre of the first pixel).  ``v`` is 2 for a
@@ -24,18 +24,6 @@ from fishnb.keypoints import FLIP_IDX, KEYPOINT_OKS_SIGMAS, KEYPOINTS, QUALITY_C
 from fishnb.output import write_text
 
 N_COLUMNS = 5 + 3 * len(KEYPOINTS)
-
-
-def label_line(box_px, uv_px, state, size, digits: int = 6) -> str:
-    """One label line from a box ``(x1, y1, x2, y2)``, keypoints ``(5, 2)`` and states ``(5,)`` (0, 1, 2), ``digits`` decimals."""
-    w, h = size
-    x1, y1, x2, y2 = box_px
-    values = [(x1 + x2) / 2 + 0.5, (y1 + y2) / 2 + 0.5, x2 - x1, y2 - y1]
-    values = [values[0] / w, values[1] / h, values[2] / w, values[3] / h]
-    for (u, v), s in zip(uv_px, state):
-        values += [0.0, 0.0, 0] if s == 0 else [(u + 0.5) / w, (v + 0.5) / h, int(s)]
-    numbers = [f"{x:.{digits}f}" if isinstance(x, float) else str(x) for x in values]
-    return "0 " + " ".join(numbers)
 
 
 def write_labels(path: Path, lines: list[str], qualities: list[tuple[int, str]]) -> None:

@@ -23,10 +23,11 @@ import cv2
 import numpy as np
 
 from fishnb.detect.letterbox import CORNER_OFFSET_PX, Letterbox
-from fishnb.formats.annotations import LabelledImage
 from fishnb.errors import FishnbInputError
+from fishnb.formats.annotations import LabelledImage
 from fishnb.formats.yolo import dataset_yaml_text, read_label_lines, read_yolo, yolo_pose_lines
 from fishnb.keypoints import KEYPOINTS
+from fishnb.validate import read_image
 
 N_KEYPOINTS = len(KEYPOINTS)
 
@@ -48,9 +49,7 @@ def labelled_images(datasets) -> list[LabelledImage]:
 
 def read_colour(item: LabelledImage) -> np.ndarray:
     """The BGR image of ``item`` (greyscale made colour), checked against the size its annotations give."""
-    image = cv2.imread(str(item.image), cv2.IMREAD_COLOR)
-    if image is None:
-        raise FishnbInputError(f"{item.image}: not a readable image")
+    image = read_image(item.image)
     if (image.shape[1], image.shape[0]) != tuple(item.size):
         raise FishnbInputError(f"{item.image}: {image.shape[1]} x {image.shape[0]} px, but its annotations give {item.size[0]} x {item.size[1]} px; "
                                "is it the image they were made on?")

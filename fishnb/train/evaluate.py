@@ -13,17 +13,24 @@ image resolution, per dataset (one per scene):
   keypoint error in px of matched fish (keypoints labelled visible); the
   head-tail order (:func:`fishnb.detect.compare.head_tail_summary`), which
   every training run checks (:func:`head_tail_failures`);
-  the quality confusion matrix of matched fish, normalised per *predicted*
-  class as in the paper's Table 1 (columns sum to 1) and per labelled class.
+  the quality confusion matrix (:func:`fishnb.detect.compare.quality_confusion`:
+  detections mapped to labelled fish by box centre as in the paper),
+  normalised per *predicted* class as in the paper's Table 1 (columns sum to
+  1) and per labelled class.
 """
 
 import numpy as np
 import pandas as pd
 
 from fishnb.detect import detect
-from fishnb.detect.compare import HEAD_TAIL_MIN, box_iou, head_tail_summary, keypoint_array, match_labelled, quality_confusion
+from fishnb.detect.compare import (
+    HEAD_TAIL_MIN, QualityConfusion, box_iou, head_tail_summary, keypoint_array, match_labelled, quality_confusion, quality_labels, quality_pairs,
+)
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.train.dataset import LabelledImage
+
+__all__ = ["evaluate_detector", "greedy_correct", "head_tail_failures", "keypoint_similarity"]
+
 
 OKS_THRESHOLDS = np.linspace(0.5, 0.95, 10)
 OKS_AREA_FACTOR = 0.53  # ultralytics: labelled box area times 0.53 approximates the object's area
@@ -73,7 +80,7 @@ def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, bat
     else:
         by_image_operating = {name: rows[rows["score"] >= conf] for name, rows in table.groupby("image", sort=False)}
     by_image = dict(tuple(table.groupby("image", sort=False))) if table is not None else {}
-    pose_tp, box_tp, scores, matched, duplicates, detections = [], [], [], [], 0, 0
+    pose_tp, box_tp, scores, matched, qualities, duplicates, detections = [], [], [], [], [], 0, 0
     empty = (table if table is not None else operating).iloc[:0]
     for i, truth in enumerate(items):
         if table is not None:
@@ -86,6 +93,7 @@ def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, bat
         labelled = np.where((truth.visibility > 0)[..., None], truth.keypoints_px, np.nan)
         rows = match_labelled(kept, truth.boxes_px, truth.quality, labelled, visible=truth.visibility == 2)
         matched.append(rows)
+        qualities.append(quality_pairs(kept[["x1", "y1", "x2", "y2"]].to_numpy(float), kept["quality"].to_numpy(object), truth.boxes_px, quality_labels(truth.quality)))
         duplicates += _duplicates(kept, truth, rows)
         detections += len(kept)
     matched = [rows for rows in matched if len(rows)]
@@ -108,7 +116,7 @@ def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, bat
     summary.update(head_tail_summary(matched))
     summary.update({f"{key}_all": value for key, value in head_tail_summary(matched, quality=None).items()})
     if model.has_quality and (matched["quality_true"] != "").any():
-        summary.update(_confusion_summary(quality_confusion(matched)))
+        summary.update(_confusion_summary(quality_confusion(pd.concat(qualities, ignore_index=True))))
     return summary
 
 
@@ -163,14 +171,16 @@ def _keypoint_summary(matched: pd.DataFrame) -> dict:
     return summary
 
 
-def _confusion_summary(confusion: dict) -> dict:
-    low, high = QUALITY_CLASSES.index("low"), QUALITY_CLASSES.index("high")
-    per_predicted, per_labelled = confusion["per_predicted"], confusion["per_labelled"]
+def _confusion_summary(confusion: QualityConfusion) -> dict:
+    """JSON-ready matrices (rows labelled, columns predicted; ``None`` for a class never predicted or labelled)."""
+    matrix = lambda table: table.round(3).astype(object).where(table.notna(), None).to_numpy().tolist()
+    value = lambda table, row, column: None if pd.isna(table.loc[row, column]) else float(table.loc[row, column])
+    per_predicted, per_labelled = confusion.per_predicted, confusion.per_labelled
     return {
-        "quality_confusion_counts": confusion["counts"].tolist(),
-        "quality_confusion_per_predicted": per_predicted.round(3).tolist(),
-        "quality_confusion_per_labelled": per_labelled.round(3).tolist(),
-        "quality_low_predicted_low": float(per_labelled[low, low]),
-        "quality_predicted_low_is_low": float(per_predicted[low, low]),
-        "quality_predicted_high_is_low": float(per_predicted[low, high]),
+        "quality_confusion_counts": confusion.counts.to_numpy().tolist(),
+        "quality_confusion_per_predicted": matrix(per_predicted),
+        "quality_confusion_per_labelled": matrix(per_labelled),
+        "quality_low_predicted_low": value(per_labelled, "low", "low"),
+        "quality_predicted_low_is_low": value(per_predicted, "low", "low"),
+        "quality_predicted_high_is_low": value(per_predicted, "low", "high"),
     }

@@ -53,6 +53,9 @@ from fishnb.errors import FishnbInputError
 from fishnb.formats.annotations import Annotations, LabelledImage
 from fishnb.output import atomic_path, save_figure, write_json, write_text
 
+__all__ = ["Budget", "TrainSettings", "split_held_out", "starting_models", "train_own"]
+
+
 SCALE = "n"  # the shipped detector's YOLO11 scale; a model trained from scratch gets the same
 DETECTOR_RESERVE_S = 120.0  # of the detector's time, kept for its last validation, its quality head and the export
 KEYPOINT_RESERVE_S = 10.0  # of the keypoint stage's time, kept for its export

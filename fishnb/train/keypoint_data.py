@@ -22,10 +22,9 @@ import numpy as np
 
 from fishnb.detect.letterbox import PAD_VALUE
 from fishnb.detect.topdown import CROP_SIZE, MARGIN, axis_angles, crop_transforms, pyramid_level
-from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO
+from fishnb.keypoints import CAUDAL, MOUTH
 from fishnb.train.dataset import labelled_images, read_colour
 
-MOUTH, CAUDAL = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
 PATCH_MAX_PX = 512
 PATCH_GROWTH = 1.6  # patch side over the nominal crop's diagonal (room for jitter and rotation)
 

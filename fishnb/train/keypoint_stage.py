@@ -29,9 +29,9 @@ from torch.nn import functional as F
 
 from fishnb.detect.topdown import CROP_SIZE, MARGIN, METADATA_TOPDOWN, crops_blob, fit_box_margins
 from fishnb.errors import FishnbInputError
-from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, QUALITY_CLASSES
 from fishnb.train.dataset import labelled_images
-from fishnb.train.keypoint_data import MOUTH, CAUDAL, CropSampler, Jitter, photometric
+from fishnb.train.keypoint_data import CropSampler, Jitter, photometric
 from fishnb.train.keypoint_net import ExportWrapper, KeypointNet
 
 HIGH = QUALITY_CLASSES.index("high")

@@ -2,11 +2,13 @@
 
 from fishnb.keypoints import QUALITY_CLASSES
 
+__all__ = ["own_summary_lines", "own_summary_markdown", "summary_markdown"]
+
 
 def _table(matrix) -> list[str]:
     """A quality confusion matrix laid out like the paper's Table 1 (rows labelled, columns predicted)."""
     lines = ["| labelled \\ predicted | " + " | ".join(QUALITY_CLASSES) + " |", "|---|" + "---:|" * len(QUALITY_CLASSES)]
-    return lines + [f"| {q} | " + " | ".join(f"{v:.3f}" for v in row) + " |" for q, row in zip(QUALITY_CLASSES, matrix)]
+    return lines + [f"| {q} | " + " | ".join(_number(v) for v in row) + " |" for q, row in zip(QUALITY_CLASSES, matrix)]
 
 
 def _number(value) -> str:
