@@ -93,6 +93,7 @@ def plot_quality_distribution(detections, by: str = "image", ax=None):
         values = counts[quality].to_numpy()
         ax.bar(labels, values, bottom=bottom, color=QUALITY_COLOURS.get(quality, UNKNOWN_QUALITY_COLOUR), label=quality)
         bottom += values
+    ax.set_xlabel(by.replace("_", " "))
     ax.set_ylabel("detections")
     ax.tick_params(axis="x", labelrotation=30, labelsize=7)
     if len(counts):
