@@ -37,7 +37,8 @@ def axis_angle_deg(body: np.ndarray, axis: np.ndarray) -> np.ndarray:
     ``arccos(|body . axis| / |body|)``; NaN where the body line is zero or not finite.
     """
     body = np.asarray(body, float)
-    cos = np.abs(body @ np.asarray(axis, float)) / np.linalg.norm(body, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a zero body line gives NaN, as documented
+        cos = np.abs(body @ np.asarray(axis, float)) / np.linalg.norm(body, axis=-1)
     return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
 
 

@@ -100,3 +100,17 @@ def test_a_table_given_twice_is_refused(tmp_path):
     path = _write(tmp_path / "m.csv", MINIMAL)
     with pytest.raises(FishnbInputError, match="given twice"):
         read_measurements([path, _write(tmp_path / "copy.csv", MINIMAL)])
+
+
+def test_a_session_the_filters_empty_is_named_not_dropped_without_a_word(tmp_path):
+    from fishnb.growth import GrowthOptions, SessionOptions, analyse_growth, growth_fit_dict, summary_lines
+
+    rows = ["session,length_mm,quality_left,quality_right"]
+    rows += [f"2025-03-{day:02d},{40 + day + k / 10},high,high" for day in (3, 10, 17) for k in range(6)]
+    rows += [f"2025-03-24,{60 + k / 10},low,high" for k in range(4)]  # every row of this session fails [Qu]
+    table = read_measurements(_write(tmp_path / "m.csv", "\n".join(rows) + "\n"))
+    analysis = analyse_growth(table, GrowthOptions(sessions=SessionOptions(n_boot=50), fit_bootstrap=0))
+    assert analysis.filtered_sessions == {"2025-03-24": 4} and growth_fit_dict(analysis)["filtered_sessions"] == {"2025-03-24": 4}
+    lines = summary_lines(analysis)
+    assert "session 2025-03-24: the filters removed all 4 measured rows: no tracks, left out" in lines
+    assert "3 sessions with tracks, 3 fitted (median length, 95 % bootstrap interval, IQR):" in lines
