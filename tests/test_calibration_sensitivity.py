@@ -50,3 +50,24 @@ def test_standard_error_matches_monte_carlo():
     ])
     np.testing.assert_allclose(samples.std(axis=0), linear, rtol=0.15)
     assert (linear > 0).all()
+
+
+@pytest.mark.parametrize("n", [0, 1, sensitivity.JACOBIAN_CHUNK, sensitivity.JACOBIAN_CHUNK + 45])
+def test_end_jacobians_run_in_chunks_of_one_shape(monkeypatch, n):
+    """Every call of the compiled Jacobians gets JACOBIAN_CHUNK fish, and the rows come back in order, n of them."""
+    from fishnb.geometry.uncertainty import PointJacobians
+
+    shapes = []
+
+    def fake(model, theta, uv_left, uv_right):  # each row's Jacobians carry its own pixels, so the order shows
+        shapes.append(uv_left.shape)
+        return tuple(PointJacobians(uv_left[:, end, :1].repeat(3, 1), uv_right[:, end, None, :].repeat(3, 1), np.zeros((len(uv_left), 3, 1)),
+                                    np.ones(len(uv_left), bool)) for end in (0, 1))
+
+    monkeypatch.setattr(sensitivity, "_chunk_jacobians", fake)
+    uv_left = np.arange(n * 4, dtype=float).reshape(n, 2, 2)
+    a, b = sensitivity._end_jacobians(None, None, uv_left, uv_left + 0.5)
+    assert set(shapes) == {(sensitivity.JACOBIAN_CHUNK, 2, 2)} and len(shapes) == max(-(-n // sensitivity.JACOBIAN_CHUNK), 1)
+    assert len(a.p_world) == len(b.valid) == n
+    np.testing.assert_array_equal(a.p_world[:, 0], uv_left[:, 0, 0])
+    np.testing.assert_array_equal(b.jac_px[:, 0], uv_left[:, 1] + 0.5)

@@ -113,11 +113,29 @@ def bias_vs_depth(rig: StereoRig, depths_mm, scenarios: dict, fish_length_mm=60.
     return {name: bias_map(rig, depths_mm, [0.0], fish_length_mm, direction, **errors)["bias_pct"][:, 0] for name, errors in scenarios.items()}
 
 
+# Fish per call of the compiled Jacobians: one compilation (tens of seconds on two cores) serves every grid size.
+JACOBIAN_CHUNK = 128
+
+
 @eqx.filter_jit
-def _end_jacobians(model: refractive.Model, theta, uv_left, uv_right):
-    """:class:`fishnb.geometry.uncertainty.PointJacobians` of both ends of fish ``(n, 2, 2)`` pixels."""
+def _chunk_jacobians(model: refractive.Model, theta, uv_left, uv_right):
     point = partial(point_at, model)
     return tuple(propagation.point_jacobians(point, theta, uv_left[:, end], uv_right[:, end]) for end in (0, 1))
+
+
+def _end_jacobians(model: refractive.Model, theta, uv_left: np.ndarray, uv_right: np.ndarray):
+    """:class:`fishnb.geometry.uncertainty.PointJacobians` of both ends of fish ``(n, 2, 2)`` pixels.
+
+    Computed in chunks of :data:`JACOBIAN_CHUNK` fish, the last one filled up
+    with copies of its last fish, so that the shape never changes.
+    """
+    n = len(uv_left)
+    size = max(-(-n // JACOBIAN_CHUNK), 1) * JACOBIAN_CHUNK
+    fill = np.minimum(np.arange(size), max(n - 1, 0))
+    left, right = (np.asarray(uv, float)[fill] if n else np.zeros((size, 2, 2)) for uv in (uv_left, uv_right))
+    chunks = [_chunk_jacobians(model, theta, left[i:i + JACOBIAN_CHUNK], right[i:i + JACOBIAN_CHUNK]) for i in range(0, size, JACOBIAN_CHUNK)]
+    return tuple(propagation.PointJacobians(*(np.concatenate([np.asarray(chunk[end][k]) for chunk in chunks])[:n] for k in range(4)))
+                 for end in (0, 1))
 
 
 def length_variances(rig: StereoRig, covariance, ends_world: np.ndarray, keypoint_sd_px: float = 0.0) -> dict:
