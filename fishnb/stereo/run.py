@@ -40,6 +40,18 @@ class StereoPair:
     frame: float = np.nan
     time_s: float = np.nan
 
+    def read_images(self, rig) -> tuple[np.ndarray, np.ndarray]:
+        """Both images (:func:`read_pair_images`)."""
+        return read_pair_images(self, rig)
+
+    def identity(self) -> dict:
+        """What this pair is made from, for a resumable table: its image files (path, size, time) and where it sits in time."""
+        def plain(value):
+            return None if isinstance(value, float) and np.isnan(value) else value
+
+        return {"images": output.stat_fingerprint(self.left, self.right), "session": self.session, "clip": plain(self.clip),
+                "frame": plain(self.frame), "time_s": plain(self.time_s)}
+
 
 def _images(folder: Path) -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
@@ -118,15 +130,17 @@ class OnnxDetector:
     ``keypoint_model``: a keypoint-stage ONNX file, ``None`` for the shipped
     one, or ``False`` for none (the detector's own keypoints).  ``providers``:
     onnxruntime's execution providers for both networks (default: a GPU
-    provider when one is installed, see :func:`fishnb.detect.model.default_providers`).
+    provider when one is installed, see :func:`fishnb.detect.model.default_providers`);
+    ``threads`` caps each network's CPU threads (default: onnxruntime's, one per core).
     """
 
-    def __init__(self, model_path=None, conf: float = 0.25, iou: float = 0.7, allow_without_quality: bool = False, keypoint_model=None, providers=None):
+    def __init__(self, model_path=None, conf: float = 0.25, iou: float = 0.7, allow_without_quality: bool = False, keypoint_model=None, providers=None,
+                 threads: int | None = None):
         from fishnb.detect import SHIPPED_MODEL, load_detector
         from fishnb.detect.topdown import load_keypoint_model
 
-        self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality)
-        self.keypoint_model = load_keypoint_model(keypoint_model, providers) if keypoint_model is not False else None
+        self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality, threads=threads)
+        self.keypoint_model = load_keypoint_model(keypoint_model, providers, threads) if keypoint_model is not False else None
         self.conf, self.iou = conf, iou
 
     def prepare(self, image_left, image_right):
@@ -145,13 +159,8 @@ class OnnxDetector:
 
 
 def pair_units(pairs: list[StereoPair]) -> dict:
-    """Each pair's identity in a resumable table: its image files (path, size, time) and where it sits in time."""
-    def plain(value):
-        return None if isinstance(value, float) and np.isnan(value) else value
-
-    units = {p.name: {"images": output.stat_fingerprint(p.left, p.right), "session": p.session, "clip": plain(p.clip),
-                      "frame": plain(p.frame), "time_s": plain(p.time_s)} for p in pairs}
-    return json.loads(json.dumps(units, default=float))
+    """Each pair's identity in a resumable table (:meth:`StereoPair.identity`)."""
+    return json.loads(json.dumps({p.name: p.identity() for p in pairs}, default=float))
 
 
 def measure_provenance(config: PipelineConfig, rig) -> output.Provenance:
@@ -182,7 +191,7 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
     if out is None:
         return _measure_all(rig, pairs, detector, None, config, timer, progress, prefetch, workers)
     provenance = provenance or measure_provenance(config, rig)
-    provenance = replace(provenance, reads=(*provenance.reads, *(path for p in pairs for path in (p.left, p.right))))
+    provenance = replace(provenance, reads=(*provenance.reads, *dict.fromkeys(path for p in pairs for path in (p.left, p.right))))
     with output.open_table(out, provenance, pair_units(pairs), overwrite=overwrite or not resume, resume=resume) as table:
         _measure_all(rig, pairs, detector, table, config, timer, progress, prefetch, workers)
         return table.finish()
@@ -263,7 +272,7 @@ class _Pipeline:
     def load(self, pair: StereoPair):
         """Both images, the detector's prepared input and, for [Te], the grey images."""
         with self.timer.stage("read"):
-            images = read_pair_images(pair, self.rig)
+            images = pair.read_images(self.rig)
         options = {}
         if self.prepare is not None:
             with self.timer.stage("preprocess"):
