@@ -63,6 +63,9 @@ def _file_labels(paths) -> list[str]:
 
 
 def _read(path: Path) -> pd.DataFrame:
+    if path.is_dir() and any(path.rglob("*.parquet")):  # a Parquet dataset: fishnb measure --recordings, partitioned by tank and session
+        table = pd.read_parquet(path)
+        return table.astype({column: str for column in table.columns if isinstance(table[column].dtype, pd.CategoricalDtype)})
     if not path.is_file():
         raise FishnbInputError(f"{path}: no such measurement table")
     try:
