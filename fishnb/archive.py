@@ -273,6 +273,8 @@ def measure_archive(archive, out, detector: dict | None = None, config: Pipeline
         with tqdm(total=len(chunks), initial=len(chunks) - len(todo), desc="measure", unit="chunk", disable=not progress) as bar:
             for name, _ in _run(measure_chunk, todo, client, bar, detector=detector, config=config, folder=chunk_dir, prefetch=0 if client else 2):
                 target.add(chunk_dir / name)
+        for torn in chunk_dir.glob(f".*{output.TEMP_MARK}*"):  # left by a worker killed while writing; its chunk was written again
+            torn.unlink(missing_ok=True)
         rows = _gather(chunk_dir, chunks)
         write_dataset(rows, target, "measurements")
         if csv_table:

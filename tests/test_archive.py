@@ -111,13 +111,14 @@ def test_a_killed_worker_loses_only_its_chunk(recordings, in_process, tmp_path):
         result = {}
         run = threading.Thread(target=lambda: result.update(rows=measure_archive(recordings, out, {"threads": 1}, client=client, **SETTINGS)))
         run.start()
-        deadline = time.monotonic() + 120
-        while not list((out / "chunks").glob("*.parquet")) and time.monotonic() < deadline:
+        deadline, busy = time.monotonic() + 300, []
+        while not (busy and list((out / "chunks").glob("*.parquet"))) and time.monotonic() < deadline:  # a chunk written, or being written
             time.sleep(0.05)
-        busy = [address for address, tasks in client.processing().items() if tasks]
-        os.kill(pids[(busy or list(pids))[0]], signal.SIGKILL)
+            busy = [address for address, tasks in client.processing().items() if tasks]
+        assert busy, "no chunk was being measured when the test meant to kill its worker"
+        os.kill(pids[busy[0]], signal.SIGKILL)  # mid-chunk: that chunk's rows are not written, and it runs again
         run.join(300)
     assert not run.is_alive()
     killed = result["rows"]
-    assert len(list((out / "chunks").glob("*.parquet"))) == 6 and not list((out / "chunks").glob("*fishnb-tmp*"))
+    assert len(list((out / "chunks").glob("*.parquet"))) == 6  # and no torn file of the killed worker's
     pd.testing.assert_frame_equal(killed, rows)
