@@ -167,7 +167,8 @@ def chunk_key(settings: dict, rig_json: dict, tank: str, pairs) -> str:
 
 def plan_recording(entry: RecordingEntry, settings: dict, chunk_frames: int = CHUNK_FRAMES) -> tuple[str, list[Chunk], str]:
     """The recording's name, its chunks and a line on it (it is opened and checked, a video offset estimated, here: on a worker when on a cluster)."""
-    from fishnb.rig import load_rig, rig_to_dict
+    from fishnb.formats.rig_file import load_rig
+    from fishnb.rig import rig_to_dict
 
     rig = load_rig(entry.rig)
     pairs, line = recording_pairs(entry, rig, settings.get("every_s"), settings.get("offset_frames"))
@@ -185,7 +186,7 @@ _MODELS: dict = {}
 def _models(detector: dict, rig_path: Path):
     """This process's detector (loaded once per spec) and rig."""
     from fishnb import compilation_cache
-    from fishnb.rig import load_rig
+    from fishnb.formats.rig_file import load_rig
     from fishnb.stereo.run import OnnxDetector
 
     key = json.dumps(detector, sort_keys=True, default=str)
@@ -306,3 +307,7 @@ def write_dataset(rows: pd.DataFrame, target: output.Output, name: str) -> Path:
         if path.is_file():
             target.add(path)
     return final
+
+
+__all__ = ["CHUNK_FRAMES", "PARTITIONS", "Chunk", "RecordingEntry", "find_recordings", "local_cluster", "measure_archive", "measure_chunk",
+           "plan_recording", "recording_pairs"]

@@ -527,7 +527,7 @@ def _run_measure(args, timer: StageTimer) -> int:
 
 def _video_pairs(args):
     """The sampled pairs of ``--video-left/--video-right`` or ``--video --side-by-side``, and the rig; prints the camera offset."""
-    from fishnb.rig import load_rig
+    from fishnb.formats.rig_file import load_rig
     from fishnb.video import open_recording
 
     if args.rig is None:

@@ -261,3 +261,6 @@ def estimate_offset(left, right, max_lag: int) -> tuple[int, float]:
         raise FishnbInputError(f"{right}: too few or too still frames to find the offset to {left}; give it with --offset-frames K "
                                "(left frame i = right frame i + K)")
     return lag, score
+
+
+__all__ = ["VIDEO_SUFFIXES", "Recording", "VideoFrame", "VideoInfo", "best_lag", "change_energy", "estimate_offset", "open_recording", "probe"]

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from fishnb.cli import main
-from fishnb.rig import load_rig
+from fishnb.formats.rig_file import load_rig
 from fishnb.stereo.run import OnnxDetector, find_pairs, measure_pairs
 from fishnb.synth.recording import write_video
 from fishnb.video import best_lag, estimate_offset, open_recording

@@ -22,6 +22,7 @@ from fishnb import output
 from fishnb.errors import FishnbInputError
 from fishnb.synth.dataset import SynthOptions, synth_provenance, synthesize
 from fishnb.synth.pair import SIDES
+from fishnb.validate import read_image
 
 FOURCC = "FFV1"
 SUFFIX = ".mkv"
@@ -76,7 +77,7 @@ def synthesize_recording(out, options: SynthOptions, rig=None, size=None, offset
         with tempfile.TemporaryDirectory(prefix="fishnb-recording-") as tmp:
             clip = replace(options, pairs=rendered, frames=rendered, sessions=1, image_format="png")
             synthesize(Path(tmp) / "frames", clip, rig=rig, size=size, progress=progress)
-            images = {side: [cv2.imread(str(path)) for path in sorted((Path(tmp) / "frames" / "images" / side).iterdir())] for side in SIDES}
+            images = {side: [read_image(path) for path in sorted((Path(tmp) / "frames" / "images" / side).iterdir())] for side in SIDES}
             for side in SIDES:
                 images[side][flashed] = _flash(images[side][flashed])
             left = images["left"][first_left:first_left + frames]
