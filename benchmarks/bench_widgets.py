@@ -4,10 +4,14 @@
 a slider's handle, a dropdown choice) until the redrawn figure is decoded in
 the page, for each widget of the notebooks (run with ``FISHNB_FAST=1``, as
 the tests run them); ``widget_update_ms`` is the larger of the refraction
-widget's (01) and the ablation explorer's (05).  Baseline (same run, same
+widget's (01) and the ablation explorer's (05).  The median is over moves to
+and fro, between settings a widget has shown before (what it keeps from an
+earlier setting counts); ``widget_first_update_ms_NAME`` is the first move, to
+a setting not shown before (one sample, it may include compiling).  Baseline (same run, same
 browser and kernel machinery): ``widget_update_floor_ms``, a widget built by
 the same ``fishnb.widgets.interactive_figure`` that draws a figure of the
-same size with nothing to compute.  Needs Debian's chromium.
+same size with nothing to compute.  ``widget_load_1min_NAME`` is the load
+average when each was measured.  Needs Debian's chromium.
 """
 
 import os
@@ -46,7 +50,7 @@ def _write_floor_notebook(folder: Path) -> Path:
 
 
 def _update_times(browser, lab, path: Path, controls: dict, repeats: int) -> dict:
-    """Median update time of each widget of a notebook, after one warm-up move (which may compile)."""
+    """Per widget of a notebook: the first move's time, the median of the moves to and fro after it, the load average then."""
     times = {}
     with open_notebook(browser, lab, path) as notebook:
         if not notebook.run_all(timeout_s=1200):
@@ -56,24 +60,29 @@ def _update_times(browser, lab, path: Path, controls: dict, repeats: int) -> dic
             if shown is not None:
                 raise RuntimeError(f"{path.name} cell {cell.index}: no widget view:\n{shown}")
             control = controls[cell.name]
-            notebook.move(cell, control, control.action)
+            first = notebook.move(cell, control, control.action)
             samples = [notebook.move(cell, control, action) for _ in range(repeats) for action in (control.back, control.action)]
             if errors := notebook.errors():
                 raise RuntimeError(f"{path.name}: " + "\n".join(errors))
-            times[cell.name] = statistics.median(samples)
+            times[cell.name] = first, statistics.median(samples), os.getloadavg()[0]
     return times
 
 
-def run(quick: bool = False) -> dict:
+def run(quick: bool = False, notebooks=tuple(WIDGET_CONTROLS)) -> dict:
+    """The keys of the module docstring; ``notebooks``: the stems of those to measure (the floor is always measured)."""
     if not CHROMIUM.exists():
         return {"widget_update_skipped": f"{CHROMIUM} is not installed (apt-get install chromium)"}
     repeats = 2 if quick else 5
     results = {"widget_load_average_1min": round(os.getloadavg()[0], 2)}
     with tempfile.TemporaryDirectory() as folder, jupyter_lab(Path(folder) / "lab", Path(folder) / "out") as lab, chromium() as browser:
         floor = _write_floor_notebook(lab.root / "notebooks")
-        results["widget_update_floor_ms"] = round(_update_times(browser, lab, floor, {"interactive_figure": FLOOR_CONTROL}, repeats)["interactive_figure"], 1)
-        for stem, controls in WIDGET_CONTROLS.items():
-            for name, ms in _update_times(browser, lab, lab.root / "notebooks" / f"{stem}.ipynb", controls, repeats).items():
-                results[f"widget_update_ms_{name}"] = round(ms, 1)
-    results["widget_update_ms"] = max(results[f"widget_update_ms_{name}"] for name in HEADLINE)
+        times = _update_times(browser, lab, floor, {"interactive_figure": FLOOR_CONTROL}, repeats)
+        for stem in notebooks:
+            times |= _update_times(browser, lab, lab.root / "notebooks" / f"{stem}.ipynb", WIDGET_CONTROLS[stem], repeats)
+    _, floor_ms, floor_load = times.pop("interactive_figure")
+    results |= {"widget_update_floor_ms": round(floor_ms, 1), "widget_load_1min_floor": round(floor_load, 2)}
+    for name, (first, median, load) in times.items():
+        results |= {f"widget_first_update_ms_{name}": round(first, 1), f"widget_update_ms_{name}": round(median, 1), f"widget_load_1min_{name}": round(load, 2)}
+    if all(f"widget_update_ms_{name}" in results for name in HEADLINE):
+        results["widget_update_ms"] = max(results[f"widget_update_ms_{name}"] for name in HEADLINE)
     return results

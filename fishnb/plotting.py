@@ -299,9 +299,11 @@ def length_error_budget(budget: dict, ax=None):
 
     Keypoints and calibration add in quadrature to the total; the thin
     orange lines are each calibration parameter group alone (they add up to
-    the calibration line only where the groups are uncorrelated).
+    the calibration line only where the groups are uncorrelated).  Drawn into
+    a given ``ax``, the figure's layout is left to its owner.
     """
-    fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(7.5, 4.2))
+    new_figure = ax is None
+    fig, ax = plt.subplots(figsize=(7.5, 4.2)) if new_figure else (ax.figure, ax)
     depth = budget["depth_mm"]
     for name, style in ERROR_SOURCE_STYLES.items():
         label = {"keypoints": f"keypoints ({budget['keypoint_sd_px']:g} px)", "calibration": "calibration (all parameters)"}.get(name, name)
@@ -311,7 +313,8 @@ def length_error_budget(budget: dict, ax=None):
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=8)
     ax.set_title("where a length's error comes from")
-    fig.tight_layout()
+    if new_figure:
+        fig.tight_layout()
     return fig
 
 
@@ -727,14 +730,19 @@ def plot_group_growth(growth, ax=None, colour="tab:blue", label: str | None = No
 
 
 def plot_growth(analysis, ax=None, truth=None):
-    """The growth curve of every group of an analysis (:func:`fishnb.growth.analyse_growth`) on one axis."""
-    if ax is None:
+    """The growth curve of every group of an analysis (:func:`fishnb.growth.analyse_growth`) on one axis.
+
+    Drawn into a given ``ax``, the figure's layout is left to its owner.
+    """
+    new_figure = ax is None
+    if new_figure:
         fig, ax = plt.subplots(figsize=(8, 4.5))
     for (name, growth), colour in zip(analysis.groups.items(), GROUP_COLOURS):
         plot_group_growth(growth, ax=ax, colour=colour, label=name if len(analysis.groups) > 1 else "fit", truth=truth)
         truth = None
     ax.set_title(f"Growth over {analysis.overall.sessions['session'].nunique()} sessions; model: {analysis.overall.model}", fontsize=10)
-    ax.figure.tight_layout()
+    if new_figure:
+        ax.figure.tight_layout()
     return ax.figure
 
 

@@ -2,13 +2,17 @@
 
 Each function returns a widget (a ``VBox`` of controls and an output area)
 whose figure is redrawn by a ``fishnb.plotting`` function when a control moves.
+A widget keeps what a control does not change (tables, fits, the figure's
+frame) and recomputes and redraws only the rest (:class:`Redrawn`).
 """
 
 import io
 from dataclasses import replace
+from functools import lru_cache
 
 import ipywidgets as widgets
 import matplotlib.pyplot as plt
+from matplotlib.container import Container
 
 
 def _agg_canvas(figure):
@@ -64,6 +68,73 @@ def interactive_figure(draw, controls: dict) -> widgets.VBox:
     row = widgets.HBox(list(controls.values()), layout=widgets.Layout(flex_flow="row wrap"))
     return widgets.VBox([row, output])
 
+
+def _contents(figure) -> list:
+    """Every artist and container in the figure's axes."""
+    return [item for ax in figure.axes for item in (*ax.containers, *ax.get_children())]
+
+
+def _frame(figure) -> list:
+    """What of a figure an update may change besides the artists it adds: each axes' limits, labels and titles."""
+    return [(ax.get_xlim(), ax.get_ylim(), ax.get_xlabel(), ax.get_ylabel(), *(ax.get_title(loc) for loc in ("left", "center", "right")))
+            for ax in figure.axes]
+
+
+class Redrawn:
+    """One figure that a widget draws into again on every change, laid out once.
+
+    :meth:`update` removes the artists the previous update added, calls
+    ``draw_into()`` to add the new ones and returns the figure as PNG.  While
+    every axes keeps its limits, labels and titles, the rest of the figure is
+    the picture kept from the last full drawing and only the new artists are
+    drawn over it (blitting, as in matplotlib's guide "Faster rendering by
+    using blitting"); otherwise the figure is drawn in full once more.  Artists
+    already in the figure when it is handed over stay in that picture, and
+    each update starts from the axes' autoscaling as it was then; limits
+    found by autoscaling are rounded out to ticks.
+    """
+
+    def __init__(self, figure, layout: bool = False):
+        plt.close(figure)  # shown by the widget only
+        self.figure, self.canvas = figure, _agg_canvas(figure)
+        self.layout = layout  # tight layout once, after the first update has drawn its labels
+        self.autoscale = [(ax.get_autoscalex_on(), ax.get_autoscaley_on()) for ax in figure.axes]
+        self.added, self.shown_frame, self.background = [], None, None
+
+    def update(self, draw_into) -> bytes:
+        # Limits rounded out to ticks move less often than limits that follow the data: more updates find the frame as it was.
+        with plt.rc_context({"axes.autolimit_mode": "round_numbers"}):
+            return self._update(draw_into)
+
+    def _update(self, draw_into) -> bytes:
+        for item in self.added:
+            if isinstance(item, Container) or item.axes is not None:  # a container took its artists with it
+                item.remove()
+        for ax, (x, y) in zip(self.figure.axes, self.autoscale):
+            ax.relim()  # the data limits of what stays, before the new artists add theirs
+            ax.set_autoscalex_on(x)  # as handed over: a limit an update fixed is found afresh
+            ax.set_autoscaley_on(y)
+        before = set(map(id, _contents(self.figure)))
+        draw_into()
+        self.added = [item for item in _contents(self.figure) if id(item) not in before]
+        if self.layout:
+            self.figure.tight_layout()
+            self.layout = False
+        artists = sorted((item for item in self.added if not isinstance(item, Container)), key=lambda artist: artist.get_zorder())
+        frame = _frame(self.figure)
+        if frame != self.shown_frame:
+            visible = [artist.get_visible() for artist in artists]
+            for artist in artists:
+                artist.set_visible(False)
+            self.canvas.draw()
+            self.background, self.shown_frame = self.canvas.copy_from_bbox(self.figure.bbox), frame
+            for artist, shown in zip(artists, visible):
+                artist.set_visible(shown)
+        self.canvas.restore_region(self.background)
+        for artist in artists:
+            artist.axes.draw_artist(artist)
+        return canvas_png(self.canvas)
+
 # ---------------------------------------------------------------- geometry
 
 
@@ -92,24 +163,12 @@ def epipolar_explorer(rig, uv_left, depth_range_mm=(20.0, 1000.0)) -> widgets.VB
         "tilt_x_deg": widgets.FloatSlider(value=0.0, min=-20.0, max=20.0, step=0.5, description="tilt x deg"),
         "tilt_y_deg": widgets.FloatSlider(value=0.0, min=-20.0, max=20.0, step=0.5, description="tilt y deg"),
     }
-    figure = plotting.epipolar_curves(rig, uv_left, depth_range_mm, colours=["0.75"] * len(uv_left))
-    plt.close(figure)  # shown by the widget only
-    ax, canvas = figure.axes[0], _agg_canvas(figure)
-    canvas.draw()
-    reference = canvas.copy_from_bbox(figure.bbox)
-    moved_artists = []
+    reference = plotting.epipolar_curves(rig, uv_left, depth_range_mm, colours=["0.75"] * len(uv_left))
+    shown = Redrawn(reference)
 
     def draw(distance_mm, thickness_mm, tilt_x_deg, tilt_y_deg):
         moved = rig.with_port(distance=distance_mm, thickness=thickness_mm, normal=tilted_normal(tilt_x_deg, tilt_y_deg))
-        for artist in moved_artists:
-            artist.remove()
-        before = set(ax.get_children())
-        plotting.epipolar_curves(moved, uv_left, depth_range_mm, ax=ax)
-        moved_artists[:] = sorted((artist for artist in ax.get_children() if artist not in before), key=lambda artist: artist.get_zorder())
-        canvas.restore_region(reference)
-        for artist in moved_artists:
-            ax.draw_artist(artist)
-        return canvas_png(canvas)
+        return shown.update(lambda: plotting.epipolar_curves(moved, uv_left, depth_range_mm, ax=reference.axes[0]))
 
     return interactive_figure(draw, controls)
 
@@ -123,7 +182,10 @@ def length_bias_explorer(rig, depths_mm=None, lateral=None, fish_length_mm: floa
 
     The water index follows :func:`fishnb.calibration.sensitivity.water_index`;
     the rig's own index is taken as the truth, so the sliders show what
-    measuring in water of another temperature or salinity does.
+    measuring in water of another temperature or salinity does.  The fish are
+    projected through the rig once (:class:`fishnb.calibration.sensitivity.BiasGrid`);
+    a change triangulates their pixels with the erroneous rig and recolours
+    the map, whose layout and colour bar stay.
     """
     import numpy as np
 
@@ -139,16 +201,34 @@ def length_bias_explorer(rig, depths_mm=None, lateral=None, fish_length_mm: floa
         "salinity_psu": widgets.FloatSlider(value=0.0, min=0.0, max=35.0, step=1.0, description="salinity ‰"),
     }
 
+    grid = sensitivity.BiasGrid(rig, depths_mm, lateral, fish_length_mm)
+    figure = None  # laid out once; a change recolours its map
+
     def draw(distance_error_mm, normal_error_deg, temperature_c, salinity_psu):
+        nonlocal figure
         n_water = sensitivity.water_index(temperature_c, salinity_psu)
-        result = sensitivity.bias_map(
-            rig, depths_mm, lateral, fish_length_mm,
-            distance_error_mm=distance_error_mm, normal_error_deg=normal_error_deg, n_water=n_water,
-        )
+        result = grid.bias_map(distance_error_mm=distance_error_mm, normal_error_deg=normal_error_deg, n_water=n_water)
         title = f"{fish_length_mm:.0f} mm fish measured with n_water = {n_water:.4f} (rig: {float(rig.port.n_water):.4f})"
-        return plotting.length_map(result, "bias_pct", title)
+        if figure is None:
+            figure = plotting.length_map(result, "bias_pct", title)
+            plt.close(figure)  # shown by the widget only
+        else:
+            _recoloured(figure, result["bias_pct"], title)
+        return figure_png(figure)
 
     return interactive_figure(draw, controls)
+
+
+def _recoloured(figure, values, title: str) -> None:
+    """A :func:`fishnb.plotting.length_map` figure of a bias showing ``values`` of the same grid, on their symmetric colour scale."""
+    import numpy as np
+
+    mesh, ax = figure.axes[0].collections[0], figure.axes[0]
+    limit = float(np.nanmax(np.abs(values))) if np.isfinite(values).any() else 1.0
+    mesh.set_array(values)
+    mesh.set_clim(-limit, limit or 1.0)
+    ax.set_title(title)
+
 
 def error_budget_explorer(rig, covariance, depths_mm=None, n_shots: int = 15, fish_length_mm: float = 60.0) -> widgets.VBox:
     """Sliders for the keypoint noise (px), the number of calibration shots and the fish length; the error budget
@@ -156,6 +236,8 @@ def error_budget_explorer(rig, covariance, depths_mm=None, n_shots: int = 15, fi
 
     ``covariance`` is the calibration's, from ``n_shots`` shots per problem;
     other numbers of shots scale it by ``n_shots / n`` (information adds up shot by shot).
+    The propagation runs once per fish length; the keypoint noise and the shots
+    only scale its variances (:func:`fishnb.calibration.sensitivity.rescaled_error_budget`).
     """
     import numpy as np
 
@@ -169,9 +251,14 @@ def error_budget_explorer(rig, covariance, depths_mm=None, n_shots: int = 15, fi
         "length_mm": widgets.FloatSlider(value=fish_length_mm, min=15.0, max=80.0, step=5.0, description="fish mm"),
     }
 
+    # One propagation per fish length, at 1 px and the covariance as given; noise and shots only scale it.
+    at_unit = lru_cache(maxsize=16)(lambda length_mm: sensitivity.error_budget(rig, covariance, depths_mm, 1.0, length_mm))
+    figure, ax = plt.subplots(figsize=(7.5, 4.2))
+    shown = Redrawn(figure, layout=True)
+
     def draw(keypoint_sd_px, shots, length_mm):
-        budget = sensitivity.error_budget(rig, covariance, depths_mm, keypoint_sd_px, length_mm, calibration_scale=n_shots / shots)
-        return plotting.length_error_budget(budget)
+        budget = sensitivity.rescaled_error_budget(at_unit(length_mm), keypoint_sd_px, n_shots / shots)
+        return shown.update(lambda: plotting.length_error_budget(budget, ax=ax))
 
     return interactive_figure(draw, controls)
 
@@ -187,7 +274,6 @@ def ablation_explorer(caches) -> widgets.VBox:
     """
     import pandas as pd
 
-    from fishnb import plotting
     from fishnb.evaluate import run_config
     from fishnb.stereo.config import PipelineConfig
 
@@ -204,23 +290,27 @@ def ablation_explorer(caches) -> widgets.VBox:
     }
 
     measured = {}
-    figure = None  # laid out once, drawn into again on every change
+    figure, ax = plt.subplots(figsize=(5.5, 5))
+    shown = Redrawn(figure, layout=True)
 
     def draw(Qu, Te, Di, max_reprojection_px, **thresholds):
-        nonlocal figure
         config = replace(base, quality_filter=Qu, template_refinement=Te, direction_filter=Di, max_reprojection_px=max_reprojection_px or None, **thresholds)
         unfiltered = _unfiltered(config)
         if unfiltered not in measured:
             measured[unfiltered] = pd.concat([run_config(cache, unfiltered) for cache in caches], ignore_index=True)
-        rows, title = _filtered(measured[unfiltered], config), f"components: {config.components}"
-        if figure is None:
-            figure = plotting.measured_vs_true(rows, title)
-        else:
-            figure.axes[0].cla()
-            plotting.measured_vs_true(rows, title, ax=figure.axes[0])
-        return figure
+        return shown.update(lambda: _measured_into(ax, measured[unfiltered], config))
 
     return interactive_figure(draw, controls)
+
+
+def _measured_into(ax, rows, config) -> None:
+    """:func:`fishnb.plotting.measured_vs_true` of ``rows`` (of :func:`_unfiltered` ``config``) with ``config``'s filters,
+    framed to hold every fish a filter may keep: moving a filter leaves the frame, and points come and go in it."""
+    from fishnb import plotting
+
+    plotting.measured_vs_true(_filtered(rows, config), f"components: {config.components}", ax=ax)
+    candidates = rows[rows["good_match"] & rows["length_raw_mm"].notna()]
+    ax.update_datalim(candidates[["true_length_mm", "length_raw_mm"]].to_numpy(float))
 
 
 def _unfiltered(config):
@@ -259,9 +349,10 @@ def growth_explorer(table, options=None, truth=None) -> widgets.VBox:
     ``table`` comes from :func:`fishnb.growth.read_measurements` (or
     ``check_measurements`` + ``place_in_time``); ``options`` is the starting
     :class:`fishnb.growth.GrowthOptions`; ``truth = (L_inf_mm, k_per_day,
-    t0_day)`` draws the true curve of simulated data.
+    t0_day)`` draws the true curve of simulated data.  The analysis of every
+    setting shown is kept (the last 64), so a control moved back to an earlier
+    setting refits nothing.
     """
-    from fishnb import plotting
     from fishnb.errors import FishnbInputError
     from fishnb.growth import GrowthOptions, analyse_growth
 
@@ -274,25 +365,43 @@ def growth_explorer(table, options=None, truth=None) -> widgets.VBox:
         "link": widgets.Checkbox(value=tracks.link, description="link tracks"),
     }
 
-    def draw(min_quality, min_aspect, min_angle_deg, link):
+    @lru_cache(maxsize=64)
+    def analysed(min_quality, min_aspect, min_angle_deg, link):
+        """The analysis at one setting of the controls, or why there is none; kept, so that a setting shown before needs no refit."""
         changed = options.with_changes(
             filters={"min_quality": None if min_quality == "off" else min_quality, "min_box_aspect": min_aspect or None,
                      "min_direction_angle_deg": min_angle_deg or None},
             tracks={"link": link},
         )
         try:
-            analysis = analyse_growth(table, changed)
+            return analyse_growth(table, changed)
         except FishnbInputError as err:
-            figure, ax = plt.subplots(figsize=(8, 1.5))
-            ax.text(0.5, 0.5, str(err), ha="center", va="center", wrap=True)
-            ax.set_axis_off()
-            return figure
-        figure = plotting.plot_growth(analysis, truth=truth)
-        overall = analysis.overall
-        estimate = f"{len(analysis.measurements)} measurements, {len(analysis.tracks)} tracks; "
-        if overall.linear is not None:
-            estimate += f"growth {overall.linear.slope_mm_per_day:.3f} +- {overall.linear.slope_sd:.3f} mm/day"
-        figure.axes[0].set_title(f"{estimate}; model: {overall.model}", fontsize=9)
-        return figure
+            return err
+
+    figure, ax = plt.subplots(figsize=(8, 4.5))
+    shown = Redrawn(figure, layout=True)
+
+    def draw(min_quality, min_aspect, min_angle_deg, link):
+        analysis = analysed(min_quality, min_aspect, min_angle_deg, link)
+        if isinstance(analysis, FishnbInputError):
+            message, ax_message = plt.subplots(figsize=(8, 1.5))
+            ax_message.text(0.5, 0.5, str(analysis), ha="center", va="center", wrap=True)
+            ax_message.set_axis_off()
+            return message
+        return shown.update(lambda: _growth_into(ax, analysis, truth))
 
     return interactive_figure(draw, controls)
+
+
+def _growth_into(ax, analysis, truth) -> None:
+    """:func:`fishnb.plotting.plot_growth` of ``analysis`` with its estimate and model in the title."""
+    from fishnb import plotting
+
+    plotting.plot_growth(analysis, ax=ax, truth=truth)
+    overall = analysis.overall
+    estimate = f"{len(analysis.measurements)} measurements, {len(analysis.tracks)} tracks; "
+    if overall.linear is not None:
+        estimate += f"growth {overall.linear.slope_mm_per_day:.3f} +- {overall.linear.slope_sd:.3f} mm/day"
+    # In the title's place but no title: a new estimate leaves the frame as it was (:class:`Redrawn`).
+    ax.set_title("")
+    ax.text(0.5, 1.01, f"{estimate}; model: {overall.model}", transform=ax.transAxes, ha="center", va="bottom", fontsize=9)

@@ -98,14 +98,32 @@ def length_bias(rig_true: StereoRig, rig_used: StereoRig, ends_world: np.ndarray
     return np.asarray(_lengths(rig_used, uv_left, uv_right)) - true
 
 
+class BiasGrid:
+    """Fish of known length over depth × lateral position (:func:`fish_grid`), projected once through the true rig.
+
+    :meth:`bias_map` triangulates those pixels with a rig that is off by some
+    errors, so each set of errors costs one triangulation (a widget moves them).
+    """
+
+    def __init__(self, rig: StereoRig, depths_mm, lateral, fish_length_mm=60.0, direction=(1.0, 0.0, 0.0)):
+        ends, self.seen = fish_grid(rig, depths_mm, lateral, fish_length_mm, direction)
+        self.uv_left, self.uv_right, _, _ = rig.project(ends)
+        self.true_mm = np.linalg.norm(ends[..., 0, :] - ends[..., 1, :], axis=-1)
+        self.rig, self.depth_mm, self.lateral, self.fish_length_mm = rig, np.asarray(depths_mm), np.asarray(lateral), fish_length_mm
+
+    def bias_map(self, **errors) -> dict:
+        """Length bias (mm and %) for the errors of :func:`perturbed_rig`; NaN where the fish is not seen in both images."""
+        measured = np.asarray(_lengths(perturbed_rig(self.rig, **errors), self.uv_left, self.uv_right))
+        bias = np.where(self.seen, measured - self.true_mm, np.nan)
+        return {"depth_mm": self.depth_mm, "lateral": self.lateral, "bias_mm": bias, "bias_pct": 100 * bias / self.fish_length_mm, "errors": errors}
+
+
 def bias_map(rig: StereoRig, depths_mm, lateral, fish_length_mm=60.0, direction=(1.0, 0.0, 0.0), **errors) -> dict:
-    """Length bias (mm and %) over depth × lateral position for the errors of :func:`perturbed_rig`.
+    """Length bias (mm and %) over depth × lateral position for the errors of :func:`perturbed_rig` (:class:`BiasGrid`).
 
     Places where the fish is not seen in both images are NaN.
     """
-    ends, seen = fish_grid(rig, depths_mm, lateral, fish_length_mm, direction)
-    bias = np.where(seen, length_bias(rig, perturbed_rig(rig, **errors), ends), np.nan)
-    return {"depth_mm": np.asarray(depths_mm), "lateral": np.asarray(lateral), "bias_mm": bias, "bias_pct": 100 * bias / fish_length_mm, "errors": errors}
+    return BiasGrid(rig, depths_mm, lateral, fish_length_mm, direction).bias_map(**errors)
 
 
 def bias_vs_depth(rig: StereoRig, depths_mm, scenarios: dict, fish_length_mm=60.0, direction=(1.0, 0.0, 0.0)) -> dict:
@@ -155,9 +173,28 @@ def error_budget(rig: StereoRig, covariance, depths_mm, keypoint_sd_px: float = 
     parts = length_variances(rig, calibration_scale * full_covariance(covariance), ends, keypoint_sd_px)
     count = seen.sum(axis=1)
     rms = lambda variance: np.where(count > 0, np.sqrt(np.where(seen, variance, 0.0).sum(axis=1) / np.maximum(count, 1)), np.nan)
-    out = {name: rms(variance) for name, variance in parts.items()}
-    out["total"] = np.sqrt(out["keypoints"] ** 2 + out["calibration"] ** 2)
-    return {"depth_mm": np.asarray(depths_mm, float), "keypoint_sd_px": keypoint_sd_px, "fish_length_mm": fish_length_mm, "std_mm": out}
+    return _budget(depths_mm, keypoint_sd_px, fish_length_mm, calibration_scale, {name: rms(variance) for name, variance in parts.items()})
+
+
+def rescaled_error_budget(budget: dict, keypoint_sd_px: float, calibration_scale: float) -> dict:
+    """An :func:`error_budget` at another keypoint noise and calibration scale, without propagating again.
+
+    Both variances propagate linearly: the keypoints' grows with ``σ²``, the
+    calibration's (and each group's) with the covariance's scale, so their
+    standard errors scale by ``σ / σ₀`` and ``√(scale / scale₀)``.  Needs the
+    ``budget``'s own ``σ₀ > 0``.
+    """
+    factor = np.sqrt(calibration_scale / budget["calibration_scale"])
+    std = {name: values * factor for name, values in budget["std_mm"].items() if name != "total"}
+    std["keypoints"] = budget["std_mm"]["keypoints"] * (keypoint_sd_px / budget["keypoint_sd_px"])
+    return _budget(budget["depth_mm"], keypoint_sd_px, budget["fish_length_mm"], calibration_scale, std)
+
+
+def _budget(depths_mm, keypoint_sd_px, fish_length_mm, calibration_scale, std_mm: dict) -> dict:
+    """The :func:`error_budget` dict of standard errors by source; keypoints and calibration add in quadrature to ``total``."""
+    std_mm = {**std_mm, "total": np.sqrt(std_mm["keypoints"] ** 2 + std_mm["calibration"] ** 2)}
+    return {"depth_mm": np.asarray(depths_mm, float), "keypoint_sd_px": keypoint_sd_px, "fish_length_mm": fish_length_mm,
+            "calibration_scale": calibration_scale, "std_mm": std_mm}
 
 
 def standard_error_map(rig: StereoRig, covariance, depths_mm, lateral, fish_length_mm=60.0, direction=(1.0, 0.0, 0.0)) -> dict:
@@ -179,6 +216,7 @@ def sample_rigs(rig: StereoRig, covariance, n: int, rng: np.random.Generator) ->
 
 
 __all__ = [
+    "BiasGrid",
     "bias_map",
     "bias_vs_depth",
     "error_budget",
@@ -187,6 +225,7 @@ __all__ = [
     "length_standard_error",
     "length_variances",
     "perturbed_rig",
+    "rescaled_error_budget",
     "rig_model",
     "sample_rigs",
     "standard_error_map",
