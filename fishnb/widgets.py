@@ -90,8 +90,9 @@ class Redrawn:
     drawn over it (blitting, as in matplotlib's guide "Faster rendering by
     using blitting"); otherwise the figure is drawn in full once more.  Artists
     already in the figure when it is handed over stay in that picture, and
-    each update starts from the axes' autoscaling as it was then; limits
-    found by autoscaling are rounded out to ticks.
+    each update starts from the axes' autoscaling as it was then and from
+    the start of the colour cycle; limits found by autoscaling are rounded
+    out to ticks.
     """
 
     def __init__(self, figure, layout: bool = False):
@@ -114,6 +115,7 @@ class Redrawn:
             ax.relim()  # the data limits of what stays, before the new artists add theirs
             ax.set_autoscalex_on(x)  # as handed over: a limit an update fixed is found afresh
             ax.set_autoscaley_on(y)
+            ax.set_prop_cycle(None)  # each update's artists take the same colours
         before = set(map(id, _contents(self.figure)))
         draw_into()
         self.added = [item for item in _contents(self.figure) if id(item) not in before]

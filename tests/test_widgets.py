@@ -2,6 +2,7 @@
 
 from dataclasses import replace
 
+import matplotlib.colors
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
@@ -21,12 +22,15 @@ def shown(monkeypatch):
 
 
 def figure_data(figure) -> list:
-    """What each axes shows: line coordinates, collection offsets, paths and colour values, texts (legend included), title."""
+    """What each axes shows: lines and collections (coordinates, colours, colour values), texts (legend included), title."""
+    figure.canvas.draw()  # colours are mapped from values when drawn
     data = []
     for ax in figure.axes:
         legend = ax.get_legend()
         data.append({
             "lines": [np.asarray(line.get_xydata(), float) for line in ax.lines],
+            "line colours": [np.asarray(matplotlib.colors.to_rgba(line.get_color())) for line in ax.lines],
+            "face colours": [np.asarray(c.get_facecolor(), float).reshape(-1, 4) for c in ax.collections],
             "collections": [np.concatenate([np.asarray(c.get_offsets(), float).reshape(-1, 2), *(p.vertices for p in c.get_paths())])
                             for c in ax.collections],
             "colours": [np.append(np.ma.filled(c.get_array(), np.nan).ravel(), c.get_clim()) for c in ax.collections if c.get_array() is not None],
@@ -41,7 +45,7 @@ def assert_same_figure(widget_figure, fresh_figure, rtol=1e-9):
     assert len(got) == len(expected)
     for axes_got, axes_expected in zip(got, expected):
         assert axes_got["texts"] == axes_expected["texts"] and axes_got["title"] == axes_expected["title"]
-        for kind in ("lines", "collections", "colours"):
+        for kind in ("lines", "line colours", "collections", "face colours", "colours"):
             assert len(axes_got[kind]) == len(axes_expected[kind]), kind
             for a, b in zip(axes_got[kind], axes_expected[kind]):
                 np.testing.assert_allclose(a, b, rtol=rtol, atol=1e-9)
@@ -79,7 +83,7 @@ def test_ablation_explorer_shows_what_a_full_run_of_the_setting_shows(oracle_cac
 
     explorer = widgets.ablation_explorer(oracle_caches)
     controls = dict(zip(("Qu", "Te", "Di", "aspect", "angle", "cap", "band", "reprojection"), explorer.children[0].children))
-    settings = [("angle", 20.0), ("angle", 60.0), ("Qu", False), ("Te", True), ("angle", 30.0)]
+    settings = [("angle", 20.0), ("angle", 60.0), ("Qu", False), ("Te", True), ("angle", 35.0), ("angle", 30.0)]
     for name, value in settings:
         controls[name].value = value
     assert len(shown) == 1 + len(settings)
