@@ -166,6 +166,18 @@ def _track_estimate(rows: pd.DataFrame) -> pd.Series:
     return pd.Series({"length_mm": weighted_median(x, weights), "length_sd_mm": float(np.sqrt(factor / weights.sum()))})
 
 
+def _most_common_fish(table: pd.DataFrame, tracks: pd.MultiIndex) -> tuple[pd.Series, pd.Series]:
+    """Each track's most common ``true_fish`` (the first seen among equally common ones) and its share of the track's rows.
+
+    One count per track and fish instead of a ``value_counts`` per track (a
+    widget that moves a filter links and counts afresh on every change).
+    """
+    counts = table.groupby([*TRACK_KEYS, "true_fish"], sort=False).size().rename("n").reset_index()
+    counts["share"] = counts["n"] / counts.groupby(TRACK_KEYS, sort=False)["n"].transform("sum")
+    most = counts.sort_values("n", ascending=False, kind="stable").drop_duplicates(TRACK_KEYS).set_index(TRACK_KEYS).reindex(tracks)
+    return most["true_fish"], most["share"]
+
+
 def track_lengths(table: pd.DataFrame) -> pd.DataFrame:
     """One row per track: ``group, session, day, track, n_measurements, length_mm, length_sd_mm, mad_mm, iqr_mm``.
 
@@ -191,9 +203,7 @@ def track_lengths(table: pd.DataFrame) -> pd.DataFrame:
     if "frame" in table.columns:
         out["first_frame"], out["last_frame"] = grouped["frame"].min(), grouped["frame"].max()
     if "true_fish" in table.columns:
-        mode = grouped["true_fish"].agg(lambda fish: fish.value_counts().index[0])
-        out["true_fish"] = mode
-        out["purity"] = grouped["true_fish"].agg(lambda fish: fish.value_counts(normalize=True).iloc[0])
+        out["true_fish"], out["purity"] = _most_common_fish(table, out.index)
     single = out["n_measurements"] == 1
     out.loc[single, ["mad_mm", "iqr_mm"]] = np.nan
     return out.reset_index().sort_values(["group", "day", "track"], kind="stable").reset_index(drop=True)
