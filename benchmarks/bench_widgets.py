@@ -10,7 +10,8 @@ earlier setting counts); ``widget_first_update_ms_NAME`` is the first move, to
 a setting not shown before (one sample, it may include compiling).  Baseline (same run, same
 browser and kernel machinery): ``widget_update_floor_ms``, a widget built by
 the same ``fishnb.widgets.interactive_figure`` that draws a figure of the
-same size with nothing to compute.  ``widget_load_1min_NAME`` is the load
+same size with nothing to compute, measured first and again last
+(``widget_update_floor_end_ms``).  ``widget_load_1min_NAME`` is the load
 average when each was measured.  Needs Debian's chromium.
 """
 
@@ -79,8 +80,10 @@ def run(quick: bool = False, notebooks=tuple(WIDGET_CONTROLS)) -> dict:
         times = _update_times(browser, lab, floor, {"interactive_figure": FLOOR_CONTROL}, repeats)
         for stem in notebooks:
             times |= _update_times(browser, lab, lab.root / "notebooks" / f"{stem}.ipynb", WIDGET_CONTROLS[stem], repeats)
+        _, floor_end_ms, floor_end_load = _update_times(browser, lab, floor, {"interactive_figure": FLOOR_CONTROL}, repeats)["interactive_figure"]
     _, floor_ms, floor_load = times.pop("interactive_figure")
-    results |= {"widget_update_floor_ms": round(floor_ms, 1), "widget_load_1min_floor": round(floor_load, 2)}
+    results |= {"widget_update_floor_ms": round(floor_ms, 1), "widget_load_1min_floor": round(floor_load, 2),
+                "widget_update_floor_end_ms": round(floor_end_ms, 1), "widget_load_1min_floor_end": round(floor_end_load, 2)}
     for name, (first, median, load) in times.items():
         results |= {f"widget_first_update_ms_{name}": round(first, 1), f"widget_update_ms_{name}": round(median, 1), f"widget_load_1min_{name}": round(load, 2)}
     if all(f"widget_update_ms_{name}" in results for name in HEADLINE):

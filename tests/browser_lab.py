@@ -212,16 +212,17 @@ _CELLS = """(stderrSelector) => window.fishnbPanel.content.widgets.map(cell => (
     stderr: [...cell.node.querySelectorAll(stderrSelector)].map(node => node.innerText),
 }))"""
 # Watches one widget's output area: the time of the first input event after this call and the time when
-# a new figure image (or an error) is in place and decoded.
+# a new figure image (or an error) is in place and decoded after it.
 _WATCH = """([index, stderrSelector]) => {
     const output = window.fishnbPanel.content.widgets[index].node.querySelector('.widget-output');
-    const old = output.querySelector('img');
+    let old = output.querySelector('img');
     const redraw = window.fishnbRedraw = {start: null, end: null};
     const mark = () => { redraw.start ??= performance.now(); };
     for (const type of ['keydown', 'input', 'change']) document.addEventListener(type, mark, {capture: true, once: true});
     const observer = new MutationObserver(async () => {
         const image = output.querySelector('img');
         const failed = output.querySelector(stderrSelector);
+        if (redraw.start === null) { old = image; return; }  // still the figure of an earlier change
         if (!failed && (!image || image === old)) return;
         observer.disconnect();
         if (image && !failed) await image.decode();
