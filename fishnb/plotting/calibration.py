@@ -132,9 +132,11 @@ def plot_length_error_budget(budget: dict, ax=None):
 
     Keypoints and calibration add in quadrature to the total; the thin
     orange lines are each calibration parameter group alone (they add up to
-    the calibration line only where the groups are uncorrelated).
+    the calibration line only where the groups are uncorrelated).  Drawn into
+    a given ``ax``, the figure's layout is left to its owner.
     """
-    fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(7.5, 4.2))
+    new_figure = ax is None
+    fig, ax = plt.subplots(figsize=(7.5, 4.2)) if new_figure else (ax.figure, ax)
     depth = budget["depth_mm"]
     for name, style in ERROR_SOURCE_STYLES.items():
         label = {"keypoints": f"keypoints ({budget['keypoint_sd_px']:g} px)", "calibration": "calibration (all parameters)"}.get(name, name)
@@ -144,7 +146,8 @@ def plot_length_error_budget(budget: dict, ax=None):
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=8)
     ax.set_title("where a length's error comes from")
-    fig.tight_layout()
+    if new_figure:
+        fig.tight_layout()
     return fig
 
 

@@ -71,14 +71,19 @@ def plot_group_growth(growth, ax=None, colour="tab:blue", label: str | None = No
 
 
 def plot_growth(analysis, ax=None, truth=None):
-    """The growth curve of every group of an analysis (:func:`fishnb.growth.analyse_growth`) on one axis."""
-    if ax is None:
+    """The growth curve of every group of an analysis (:func:`fishnb.growth.analyse_growth`) on one axis.
+
+    Drawn into a given ``ax``, the figure's layout is left to its owner.
+    """
+    new_figure = ax is None
+    if new_figure:
         fig, ax = plt.subplots(figsize=(8, 4.5))
     for (name, growth), colour in zip(analysis.groups.items(), GROUP_COLOURS):
         plot_group_growth(growth, ax=ax, colour=colour, label=name if len(analysis.groups) > 1 else "fit", truth=truth)
         truth = None
     ax.set_title(f"Growth over {analysis.overall.sessions['session'].nunique()} sessions; model: {analysis.overall.model}", fontsize=10)
-    ax.figure.tight_layout()
+    if new_figure:
+        ax.figure.tight_layout()
     return ax.figure
 
 
