@@ -660,13 +660,14 @@ def _run_demo(args, timer: StageTimer) -> int:
 
 def _growth_headline(results: dict) -> str:
     """One line on the growth fit of the demo's sessions, whichever model was chosen."""
-    span = f"{results['n_sessions']} sessions over {results['span_days']:.0f} days"
+    used, total = results.get("n_sessions") or 0, results.get("n_sessions_total") or 0
+    span = f"{used} of {total} sessions in the fit" + (f", over {results['span_days']:.0f} days" if used > 1 else "")
     if results["model"] == "von_bertalanffy":
         return (f"growth, von Bertalanffy ({span}): L_inf {results['L_inf_mm']:.1f} +- {results['L_inf_mm_sd']:.1f} mm, "
-                f"k {results['k_per_day']:.4f} +- {results['k_per_day_sd']:.4f} per day")
+                f"k {results['k_per_day']:.4f} +- {results['k_per_day_sd']:.4f} per day (+- one standard error)")
     if results["model"] == "linear":
         return (f"growth, linear ({span}): {results['linear_slope_mm_per_day']:.3f} +- {results['linear_slope_mm_per_day_sd']:.3f} mm per day"
-                " (too short a span or too few fish for a von Bertalanffy curve)")
+                " (+- one standard error; too short a span or too few fish for a von Bertalanffy curve)")
     reason = "; ".join(results.get("growth_warnings") or []) or "too few measured fish"
     return f"growth ({span}): no curve fitted: {reason}"
 

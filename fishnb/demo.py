@@ -99,7 +99,7 @@ def run_demo(out: str | Path = "fishnb-demo", model=None, growth_options: Growth
     fit = growth_fit_dict(analysis)
     results["sessions_fitted"] = int(check["in_fit"].fillna(False).astype(bool).sum())
     results["session_median_max_error_mm"] = float(check.loc[check["in_fit"].fillna(False).astype(bool), "error_mm"].abs().max()) if results["sessions_fitted"] else None
-    results.update({key: fit.get(key) for key in ("model", "n_sessions", "span_days", "L_inf_mm", "L_inf_mm_sd", "k_per_day", "k_per_day_sd",
+    results.update({key: fit.get(key) for key in ("model", "n_sessions", "n_sessions_total", "span_days", "L_inf_mm", "L_inf_mm_sd", "k_per_day", "k_per_day_sd",
                                                   "linear_slope_mm_per_day", "linear_slope_mm_per_day_sd")})
     results["growth_warnings"] = fit.get("warnings", [])
     timer.write_json(out / "timings.json")
