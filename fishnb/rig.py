@@ -27,6 +27,7 @@ import numpy as np
 from fishnb.errors import FishnbInputError
 from fishnb.geometry import camera as camera_model
 from fishnb.geometry.camera import Camera
+from fishnb.geometry.dlt import DLTRig
 from fishnb.geometry.epipolar import DEPTH_RANGE_MM, N_SAMPLES, EpipolarCurve, epipolar_curve
 from fishnb.geometry.port import FlatPort, camera_glass_distance, project
 from fishnb.geometry.triangulate import Triangulation, triangulate
@@ -96,6 +97,21 @@ class StereoRig(eqx.Module):
         if side == "right":
             return self.right, self.port_right
         raise ValueError(f"side must be 'left' or 'right', not {side!r}")
+
+    @classmethod
+    def from_dlt(cls, rig: DLTRig) -> "StereoRig":
+        """The pinhole cameras, in air, that a DLT rig's two views are (:meth:`fishnb.geometry.dlt.DLTCamera.as_pinhole`).
+
+        They project every point where the DLTs do; the world frame moves
+        from the DLT's (the calibration board's) to the left camera's, which
+        changes no length.  Both views need their image size.
+        """
+        K_left, R_left, t_left = rig.left.as_pinhole()
+        K_right, R_right, t_right = rig.right.as_pinhole()
+        R_right_left = R_right @ R_left.T
+        left = Camera.create(K_left, size=rig.left.size)
+        right = Camera.create(K_right, R=R_right_left, t=t_right - R_right_left @ t_left, size=rig.right.size)
+        return cls(left, right, None, None, Extra(rig.extra or {}))
 
     def in_air(self) -> "StereoRig":
         """The same cameras with the glass ignored (the pinhole baseline)."""

@@ -32,10 +32,10 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
 
 
 def test_growth_headline_says_how_many_sessions_went_into_the_fit_and_what_the_interval_is():
-    from fishnb.cli import _growth_headline
+    from fishnb.cli.demo import growth_headline
 
-    line = _growth_headline({"model": "linear", "n_sessions": 3, "n_sessions_total": 5, "span_days": 28.0,
+    line = growth_headline({"model": "linear", "n_sessions": 3, "n_sessions_total": 5, "span_days": 28.0,
                              "linear_slope_mm_per_day": 0.1, "linear_slope_mm_per_day_sd": 0.01})
     assert "3 of 5 sessions in the fit, over 28 days" in line and "one standard error" in line
-    none = _growth_headline({"model": None, "n_sessions": 0, "n_sessions_total": 4, "span_days": 0.0, "growth_warnings": []})
+    none = growth_headline({"model": None, "n_sessions": 0, "n_sessions_total": 4, "span_days": 0.0, "growth_warnings": []})
     assert "0 of 4 sessions in the fit" in none and "no curve fitted" in none and "days" not in none

@@ -26,6 +26,7 @@ from fishnb.formats.stereomorph import DEFAULT_LANDMARKS, load_stereomorph_calib
 from fishnb.formats.viame import read_viame_stereo
 from fishnb.formats.yolo import is_fishnb_dataset, read_yolo, yolo_yaml
 from fishnb.lengths import check_keypoints, read_keypoints
+from fishnb.rig import StereoRig
 
 CALIBRATION_KINDS = {
     "fishnb": "fishnb rig.json",
@@ -59,7 +60,7 @@ def calibration_kind(path: str | Path) -> str:
     """``"fishnb"``, ``"opencv"``, ``"stereomorph"`` or ``"matlab"``; an error says what was found instead."""
     path = Path(path)
     if not path.is_file():
-        raise FishnbInputError(f"{path}: no such calibration file")
+        raise FishnbInputError(f"{path}: no such rig file")
     if path.read_bytes()[:6] == b"MATLAB":
         return "matlab"
     text = _head(path)
@@ -85,21 +86,29 @@ def calibration_kind(path: str | Path) -> str:
     )
 
 
-def load_calibration(path: str | Path, port=None):
-    """Read any calibration :func:`calibration_kind` recognises.
+def load_calibration(path: str | Path, port=None, dlt: bool = True):
+    """Read any calibration :func:`calibration_kind` recognises: the one loader of every ``--rig``.
 
     Returns a :class:`fishnb.rig.StereoRig` (fishnb, OpenCV, MATLAB; ``port``
     adds a flat port to OpenCV and MATLAB files, which know none) or a
     :class:`fishnb.geometry.dlt.DLTRig` (StereoMorph; DLT has no port).
+    ``dlt=False`` turns a StereoMorph calibration into the StereoRig of its
+    pinhole cameras too (:meth:`fishnb.rig.StereoRig.from_dlt`), for what
+    needs cameras: matching along epipolar curves, image sizes.
     """
     kind = calibration_kind(path)
     if kind == "fishnb":
         return load_rig(path)
     if kind == "opencv":
         return load_opencv(path, port)
-    if kind == "stereomorph":
-        return load_stereomorph_calibration(path)
-    return load_matlab(path, port)
+    if kind == "matlab":
+        return load_matlab(path, port)
+    rig = load_stereomorph_calibration(path)
+    if dlt:
+        return rig
+    if rig.left.size is None or rig.right.size is None:
+        raise FishnbInputError(f"{path}: the StereoMorph calibration has no image sizes ('img.size'); measuring images needs them")
+    return StereoRig.from_dlt(rig)
 
 
 def _header_cells(text: str) -> set:

@@ -73,6 +73,24 @@ class DLTCamera(eqx.Module):
         P = camera.K @ jnp.concatenate([camera.R_cam_world, (camera.R_cam_world @ origin + camera.t_cam_world)[:, None]], 1)
         return cls.create(matrix_to_coefficients(P), camera.size)
 
+    def as_pinhole(self) -> tuple[Float[Array, "3 3"], Float[Array, "3 3"], Float[Array, "3"]]:
+        """``K, R_cam_world, t_cam_world`` of the pinhole camera this DLT is (the inverse of :meth:`from_camera`).
+
+        ``P = s K [R | t]`` with ``s = |P[2, :3]|`` (the third row of ``K R``
+        is R's, a unit vector): ``K R`` is the RQ decomposition of ``P[:, :3] / s``
+        (a QR decomposition of the row-reversed transpose), with signs that
+        make K's diagonal positive; ``t = K^-1 P[:, 3] / s``.  Skew, if the DLT
+        has any, stays in ``K[0, 1]``; R has determinant -1 where the world
+        frame is left-handed.
+        """
+        P = self.matrix / jnp.linalg.norm(self.matrix[2, :3])
+        reverse = jnp.eye(3)[::-1]
+        q, r = jnp.linalg.qr((reverse @ P[:, :3]).T)
+        K, R = reverse @ r.T @ reverse, reverse @ q.T
+        signs = jnp.sign(jnp.diag(K))
+        K, R = K * signs[None, :], signs[:, None] * R
+        return K, R, jnp.linalg.solve(K, P[:, 3])
+
     @property
     def matrix(self) -> Float[Array, "3 4"]:
         """The projection matrix ``[[L1 L2 L3 L4], [L5 L6 L7 L8], [L9 L10 L11 1]]``."""
