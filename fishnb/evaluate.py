@@ -88,6 +88,11 @@ def summary(annotated: pd.DataFrame) -> dict:
     }
 
 
+def scene_summaries(annotated: pd.DataFrame) -> dict[str, dict]:
+    """:func:`summary` of each scene of an annotated table, in the order the scenes first come."""
+    return {scene: summary(rows) for scene, rows in annotated.groupby("scene", sort=False)}
+
+
 ABLATION_COLUMNS = ("scene", "Kp", "Qu", "Te", "Di", "bad_match_pct", "rmse_mm", "n_measured", "n_matched", "n_unmapped_predictions", "mean_error_mm", "median_abs_error_mm", "n_pairs")
 
 

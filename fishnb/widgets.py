@@ -309,8 +309,10 @@ def _measured_into(ax, rows, config) -> None:
     """:func:`fishnb.plotting.plot_measured_vs_true` of ``rows`` (of :func:`_unfiltered` ``config``) with ``config``'s filters,
     framed to hold every fish a filter may keep: moving a filter leaves the frame, and points come and go in it."""
     from fishnb import plotting
+    from fishnb.evaluate import scene_summaries
 
-    plotting.plot_measured_vs_true(_filtered(rows, config), f"components: {config.components}", ax=ax)
+    kept = _filtered(rows, config)
+    plotting.plot_measured_vs_true(kept, scene_summaries(kept), f"components: {config.components}", ax=ax)
     candidates = rows[rows["good_match"] & rows["length_raw_mm"].notna()]
     ax.update_datalim(candidates[["true_length_mm", "length_raw_mm"]].to_numpy(float))
 
@@ -398,8 +400,9 @@ def growth_explorer(table, options=None, truth=None) -> widgets.VBox:
 def _growth_into(ax, analysis, truth) -> None:
     """:func:`fishnb.plotting.plot_growth` of ``analysis`` with its estimate and model in the title."""
     from fishnb import plotting
+    from fishnb.growth import growth_curves
 
-    plotting.plot_growth(analysis, ax=ax, truth=truth)
+    plotting.plot_growth(analysis, growth_curves(analysis, truth), ax=ax)
     overall = analysis.overall
     estimate = f"{len(analysis.measurements)} measurements, {len(analysis.tracks)} tracks; "
     if overall.linear is not None:

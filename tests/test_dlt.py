@@ -14,6 +14,7 @@ from fishnb.geometry.dlt import DLTCamera, DLTRig, dlt_linear_point, dlt_project
 from fishnb.geometry.port import backproject, project
 from fishnb.keypoints import KEYPOINTS
 from fishnb.lengths import measure_lengths
+from fishnb.rig import StereoRig
 from fishnb.synth.keypoints import fish_keypoints
 from fishnb.synth.rig import paper_rig, random_rig
 
@@ -180,3 +181,34 @@ def test_measure_lengths_accepts_a_dlt_rig(rng):
     ]
     lengths = measure_lengths(dlt, pd.DataFrame(rows))
     np.testing.assert_allclose(lengths["length_mm"], [30.0, 55.0], atol=1e-7)
+
+
+@settings(max_examples=10)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_as_pinhole_inverts_from_camera(seed):
+    rng = np.random.default_rng(seed)
+    rig = random_rig(rng, distortion=False).in_air()
+    origin = np.array([0.0, 0.0, 300.0])
+    for camera in (rig.left, rig.right):
+        K, R, t = DLTCamera.from_camera(camera, origin).as_pinhole()
+        # The DLT's world frame is the rig's moved to origin: p_cam = R (p - origin) + t.
+        np.testing.assert_allclose(K, camera.K, rtol=1e-9, atol=1e-7)
+        np.testing.assert_allclose(R, camera.R_cam_world, atol=1e-10)
+        np.testing.assert_allclose(t - R @ origin, camera.t_cam_world, atol=1e-7)
+
+
+def test_a_dlt_rig_as_pinhole_cameras_projects_and_measures_as_the_dlts(hand_rig, rng):
+    skewed = DLTRig(DLTCamera.create(np.asarray(LEFT) + [0, 0.02, 0, 0, 0.01, 0, 0, 0, 0, 1e-5, 0], (1920, 1080)), hand_rig.right)
+    for dlt in (hand_rig, skewed):
+        rig = StereoRig.from_dlt(dlt)
+        assert rig.port_left is None and rig.port_right is None and np.allclose(rig.left.R_cam_world, np.eye(3))
+        # The same points in the left camera's frame: p_left = R_left p_board + t_left.
+        _, R_left, t_left = dlt.left.as_pinhole()
+        p_board = rng.uniform([-200, -100, 0], [200, 100, 800], (40, 3))
+        expected = dlt.project(p_board)
+        got = rig.project(p_board @ np.asarray(R_left).T + np.asarray(t_left))
+        np.testing.assert_allclose(got[0], expected[0], atol=1e-7)
+        np.testing.assert_allclose(got[1], expected[1], atol=1e-7)
+        # Distances between triangulated points are the DLT's.
+        a, b = rig.triangulate(expected[0], expected[1]).p_world, dlt.triangulate(expected[0], expected[1]).p_world
+        np.testing.assert_allclose(np.linalg.norm(a[1:] - a[:-1], axis=-1), np.linalg.norm(b[1:] - b[:-1], axis=-1), rtol=1e-9)

@@ -12,9 +12,9 @@ def test_growth_explorer_applies_its_controls(monkeypatch):
     drawn = []
     original = plotting.plot_growth
 
-    def record(analysis, **kwargs):
+    def record(analysis, *args, **kwargs):
         drawn.append(analysis)
-        return original(analysis, **kwargs)
+        return original(analysis, *args, **kwargs)
 
     monkeypatch.setattr(plotting, "plot_growth", record)
     explorer = widgets.growth_explorer(table, GrowthOptions(sessions=SessionOptions(n_boot=100)))

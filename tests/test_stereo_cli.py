@@ -2,6 +2,8 @@ import pandas as pd
 import pytest
 
 from fishnb.cli import main
+from fishnb.formats import load_rig, load_stereomorph_calibration, save_rig, save_stereomorph_calibration
+from fishnb.rig import StereoRig
 from tests.stereo_cases import small_dataset
 
 
@@ -23,6 +25,22 @@ def test_measure_a_folder_with_the_oracle(datasets, tmp_path, capsys):
     # Every length has its standard error (the oracle's 1 px; the dataset's true rig counts as exact).
     measured = rows[rows["status"] == "measured"]
     assert (measured["length_sd_mm"] > 0).all() and (rows["length_sd_rig_mm"].dropna() == 0).all()
+
+
+def test_measure_takes_a_stereomorph_calibration(datasets, tmp_path, capsys):
+    # The dataset's rig as StereoMorph's two DLTs: measure reads them as the pinhole cameras they are, in air (StereoRig.from_dlt).
+    calibration = tmp_path / "H1_cal.txt"
+    save_stereomorph_calibration(load_rig(datasets[0] / "rig.json"), calibration)
+    pinhole = tmp_path / "pinhole.json"
+    save_rig(StereoRig.from_dlt(load_stereomorph_calibration(calibration)), pinhole)
+    tables = []
+    for rig in (calibration, pinhole):
+        out = tmp_path / f"{rig.stem}.csv"
+        assert main(["measure", "--pairs", str(datasets[0]), "--rig", str(rig), "--oracle-noise-px", "0", "--filters", "none", "--out", str(out)]) == 0
+        tables.append(pd.read_csv(out))
+    capsys.readouterr()
+    assert (tables[0]["status"] == "measured").sum() > 0
+    pd.testing.assert_frame_equal(tables[0], tables[1])
 
 
 def test_the_oracle_needs_a_dataset_folder(datasets, tmp_path):

@@ -78,7 +78,7 @@ def oracle_caches():
 
 def test_ablation_explorer_shows_what_a_full_run_of_the_setting_shows(oracle_caches, shown):
     """Moving a filter re-filters the rows measured once; the figure equals that of measuring with the whole setting."""
-    from fishnb.evaluate import run_config
+    from fishnb.evaluate import run_config, scene_summaries
     from fishnb.stereo.config import PipelineConfig
 
     explorer = widgets.ablation_explorer(oracle_caches)
@@ -89,7 +89,7 @@ def test_ablation_explorer_shows_what_a_full_run_of_the_setting_shows(oracle_cac
     assert len(shown) == 1 + len(settings)
     config = replace(PipelineConfig(), quality_filter=False, template_refinement=True, min_axis_angle_deg=30.0)
     measured = pd.concat([run_config(cache, config) for cache in oracle_caches], ignore_index=True)
-    fresh = plotting.plot_measured_vs_true(measured, f"components: {config.components}")
+    fresh = plotting.plot_measured_vs_true(measured, scene_summaries(measured), f"components: {config.components}")
     assert_same_figure(shown[-1], fresh)
     assert shown[-1].axes[0].collections[0].get_offsets().shape[0] > 0
 

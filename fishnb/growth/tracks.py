@@ -55,6 +55,21 @@ class TrackOptions:
         return asdict(self)
 
 
+def clip_centres(measurements: pd.DataFrame, session: str | None = None, clip=None) -> pd.DataFrame:
+    """The body centres (mm) of one clip's linked measurements by frame, with their track (the top view of :func:`fishnb.plotting.plot_tracks`).
+
+    ``session`` and ``clip`` default to the first row's; the table has
+    ``session, clip, frame, track, x_mm, y_mm, z_mm``.
+    """
+    session = session or measurements["session"].iloc[0]
+    part = measurements[measurements["session"] == session]
+    clip = clip if clip is not None else part["clip"].iloc[0]
+    part = part[part["clip"] == clip].sort_values("frame")
+    centre, _ = body_geometry(part)
+    return pd.DataFrame({"session": session, "clip": clip, "frame": part["frame"].to_numpy(), "track": part["track"].to_numpy(),
+                         "x_mm": centre[:, 0], "y_mm": centre[:, 1], "z_mm": centre[:, 2]})
+
+
 def body_geometry(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     """Body centre (n, 3) mm and unit mouth->tail direction (n, 3); NaN where the keypoints are missing."""
     names = [f"{k}_{axis}" for k in ("mouth", "caudal_fin") for axis in "xyz"]

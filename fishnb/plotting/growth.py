@@ -9,49 +9,35 @@ from fishnb.plotting.axes import figure_axes
 GROUP_COLOURS = plt.cm.tab10.colors
 
 
-def _growth_band(fit, grid_day):
-    """95 % band of a von Bertalanffy fit's curve from its bootstrap refits (None without them)."""
-    from fishnb.growth import von_bertalanffy_mm
-
-    if fit.bootstrap is None:
-        return None
-    draws = fit.bootstrap.draws[np.isfinite(fit.bootstrap.draws).all(1)]
-    if len(draws) < 10:
-        return None
-    curves = von_bertalanffy_mm(grid_day[None], draws[:, :1], draws[:, 1:2], draws[:, 2:3])
-    return np.quantile(curves, [0.025, 0.975], axis=0)
+def _colour(groups, group: str):
+    return GROUP_COLOURS[list(groups).index(group) % len(GROUP_COLOURS)]
 
 
-def plot_group_growth(growth, ax=None, colour="tab:blue", label: str | None = None, truth=None, extend_days: float = 0.0):
-    """Session medians (95 % bootstrap intervals) with the von Bertalanffy curve and the straight line of one group.
+def plot_group_growth(growth, curves, ax=None, colour="tab:blue", label: str | None = None):
+    """Session medians (95 % bootstrap intervals) of one group with its curves (:func:`fishnb.growth.group_curves`).
 
-    The dark band is the curve's 95 % Gauss-Newton band, the light one the
-    band of its bootstrap refits; the line is dashed.  A model that is not
-    the group's preferred one is drawn thin.  Flagged sessions are ringed in
-    red.  ``truth`` = ``(L_inf_mm, k_per_day, t0_day)`` adds the true curve
-    (simulated data).
+    The von Bertalanffy curve's dark band is its 95 % Gauss-Newton band, the
+    light one the band of its bootstrap refits; the line is dashed.  A model
+    that is not the group's preferred one is drawn thin.  Flagged sessions
+    are ringed in red; the true curve (simulated data) is dotted.
     """
-    from fishnb.growth import von_bertalanffy_mm
-
     if ax is None:
         fig, ax = plt.subplots(figsize=(8, 4.5))
     fig = ax.figure
     table = growth.sessions
     used = table[table["in_fit"]]
     label = label or growth.group
-    grid = np.linspace(table["day"].min(), table["day"].max() + extend_days, 200)
-    vb, line = growth.von_bertalanffy, growth.linear
-    if vb is not None and np.isfinite(vb.values).all():
-        mean, sd = vb.predict(grid)
+    vb, line, day = growth.von_bertalanffy, growth.linear, curves.day
+    if curves.von_bertalanffy_mm is not None:
+        mean, sd = curves.von_bertalanffy_mm, curves.von_bertalanffy_sd_mm
         preferred = growth.model == "von_bertalanffy"
-        band = _growth_band(vb, grid)
-        if band is not None:
-            ax.fill_between(grid, band[0], band[1], color=colour, alpha=0.12 if preferred else 0.06, lw=0)
-        ax.fill_between(grid, mean - 1.96 * sd, mean + 1.96 * sd, color=colour, alpha=0.25 if preferred else 0.1, lw=0)
-        ax.plot(grid, mean, color=colour, lw=2 if preferred else 0.8,
+        if curves.bootstrap_band_mm is not None:
+            ax.fill_between(day, *curves.bootstrap_band_mm, color=colour, alpha=0.12 if preferred else 0.06, lw=0)
+        ax.fill_between(day, mean - 1.96 * sd, mean + 1.96 * sd, color=colour, alpha=0.25 if preferred else 0.1, lw=0)
+        ax.plot(day, mean, color=colour, lw=2 if preferred else 0.8,
                 label=f"{label}: von Bertalanffy L_inf {vb.L_inf_mm:.1f}+-{vb.sd['L_inf_mm']:.1f} mm, k {vb.k_per_day:.4f}+-{vb.sd['k_per_day']:.4f}/day")
-    if line is not None:
-        ax.plot(grid, line.predict(grid)[0], color=colour, ls="--", lw=2 if growth.model == "linear" else 0.8,
+    if curves.linear_mm is not None:
+        ax.plot(day, curves.linear_mm, color=colour, ls="--", lw=2 if growth.model == "linear" else 0.8,
                 label=f"{label}: linear {line.slope_mm_per_day:.3f}+-{line.slope_sd:.3f} mm/day")
     low, high = used["median_mm"] - used["median_ci_low_mm"], used["median_ci_high_mm"] - used["median_mm"]
     ax.errorbar(used["day"], used["median_mm"], yerr=[low, high], fmt="o", color=colour, capsize=3, ms=5)
@@ -61,8 +47,8 @@ def plot_group_growth(growth, ax=None, colour="tab:blue", label: str | None = No
         row = table[table["session"] == anomaly.session].iloc[0]
         ax.plot(row["day"], row["median_mm"], "o", ms=14, mfc="none", mec="red", mew=1.5)
         ax.annotate(anomaly.kind.replace("_", " "), (row["day"], row["median_mm"]), xytext=(6, -14), textcoords="offset points", color="red", fontsize=8)
-    if truth is not None:
-        ax.plot(grid, von_bertalanffy_mm(grid, *truth), color="k", ls=":", lw=1.2, label="truth (simulated)")
+    if curves.truth_mm is not None:
+        ax.plot(day, curves.truth_mm, color="k", ls=":", lw=1.2, label="truth (simulated)")
     ax.set_xlabel("days since the first session")
     ax.set_ylabel("median fish length (mm)")
     if ax.get_legend_handles_labels()[0]:
@@ -70,52 +56,41 @@ def plot_group_growth(growth, ax=None, colour="tab:blue", label: str | None = No
     return fig
 
 
-def plot_growth(analysis, ax=None, truth=None):
-    """The growth curve of every group of an analysis (:func:`fishnb.growth.analyse_growth`) on one axis.
+def plot_growth(analysis, curves, ax=None):
+    """The growth of every group of an analysis (:func:`fishnb.growth.analyse_growth`) with its curves (:func:`fishnb.growth.growth_curves`), on one axis.
 
     Drawn into a given ``ax``, the figure's layout is left to its owner.
     """
     new_figure = ax is None
     if new_figure:
         fig, ax = plt.subplots(figsize=(8, 4.5))
-    for (name, growth), colour in zip(analysis.groups.items(), GROUP_COLOURS):
-        plot_group_growth(growth, ax=ax, colour=colour, label=name if len(analysis.groups) > 1 else "fit", truth=truth)
-        truth = None
+    for name, growth in analysis.groups.items():
+        plot_group_growth(growth, curves[name], ax=ax, colour=_colour(analysis.groups, name), label=name if len(analysis.groups) > 1 else "fit")
     ax.set_title(f"Growth over {analysis.overall.sessions['session'].nunique()} sessions; model: {analysis.overall.model}", fontsize=10)
     if new_figure:
         ax.figure.tight_layout()
     return ax.figure
 
 
-def plot_session_distributions(analysis, bins_mm: float = 2.5, columns: int = 4, ax=None):
-    """Length distribution of each session (tracks): histogram, KDE, median (solid) and the held-out expectation (dotted).
+def plot_session_distributions(distributions, columns: int = 4, ax=None):
+    """Length distribution of each session (:func:`fishnb.growth.length_distributions`): histogram, KDE, median (solid), held-out expectation (dotted).
 
     One panel per session date; groups overlaid in their colours.
     """
-    from fishnb.growth import length_kde
-
-    tracks = analysis.tracks
-    sessions = sorted(tracks["session"].unique(), key=lambda s: tracks.loc[tracks["session"] == s, "day"].iloc[0])
+    sessions = distributions.sessions
     rows = int(np.ceil(len(sessions) / columns))
     fig, axes = figure_axes(ax, rows, min(columns, len(sessions)), figsize=(3.1 * min(columns, len(sessions)), 2.4 * rows),
                              sharex=True, squeeze=False)
-    low, high = np.nanquantile(tracks["length_mm"], [0.0, 1.0])
-    edges = np.arange(np.floor(low / bins_mm) * bins_mm, high + bins_mm, bins_mm)
-    grid = np.linspace(edges[0], edges[-1], 300)
-    for ax, session in zip(axes.flat, sessions):
-        for (name, growth), colour in zip(analysis.groups.items(), GROUP_COLOURS):
-            lengths = tracks.loc[(tracks["session"] == session) & (tracks["group"] == name), "length_mm"].to_numpy()
-            if len(lengths) == 0:
-                continue
-            ax.hist(lengths, bins=edges, density=True, color=colour, alpha=0.35)
-            if len(lengths) > 1:
-                ax.plot(grid, length_kde(lengths, grid), color=colour, lw=1.2)
-            row = growth.sessions[growth.sessions["session"] == session].iloc[0]
-            ax.axvline(row["median_mm"], color=colour, lw=1.5)
-            if np.isfinite(row["expected_mm"]):
-                ax.axvline(row["expected_mm"], color=colour, lw=1.2, ls=":")
-            flagged = [a.kind for a in growth.anomalies if a.session == session]
-            ax.set_title(f"{session} (n={len(lengths)})" + (" !" if flagged else ""), fontsize=8, color="red" if flagged else "k")
+    panel = dict(zip(sessions, axes.flat))
+    for entry in distributions.panels:
+        ax, colour = panel[entry.session], _colour(distributions.groups, entry.group)
+        ax.hist(entry.lengths_mm, bins=distributions.edges_mm, density=True, color=colour, alpha=0.35)
+        if entry.density_per_mm is not None:
+            ax.plot(distributions.grid_mm, entry.density_per_mm, color=colour, lw=1.2)
+        ax.axvline(entry.median_mm, color=colour, lw=1.5)
+        if np.isfinite(entry.expected_mm):
+            ax.axvline(entry.expected_mm, color=colour, lw=1.2, ls=":")
+        ax.set_title(f"{entry.session} (n={len(entry.lengths_mm)})" + (" !" if entry.flagged else ""), fontsize=8, color="red" if entry.flagged else "k")
     for ax in axes.flat[len(sessions):]:
         ax.set_visible(False)
     for ax in axes[-1]:
@@ -165,25 +140,19 @@ def plot_growth_parameters(fit, truth=None, ax=None):
     return fig
 
 
-def plot_tracks(measurements, session: str | None = None, clip: str | None = None, ax=None):
-    """Top view (x across, z away from the camera) of the body centres of one clip, one line per linked track."""
-    from fishnb.growth.tracks import body_geometry
-
-    session = session or measurements["session"].iloc[0]
-    part = measurements[measurements["session"] == session]
-    clip = clip if clip is not None else part["clip"].iloc[0]
-    part = part[part["clip"] == clip].sort_values("frame")
-    centre, _ = body_geometry(part)
+def plot_tracks(centres, ax=None):
+    """Top view (x across, z away from the camera) of the body centres of one clip (:func:`fishnb.growth.clip_centres`), one line per track."""
     if ax is None:
         fig, ax = plt.subplots(figsize=(6, 5))
     fig = ax.figure
-    labels = part["track"].to_numpy()
+    labels = centres["track"].to_numpy()
     for n, track in enumerate(dict.fromkeys(labels)):
-        points = centre[labels == track]
-        ax.plot(points[:, 0], points[:, 2], "-o", ms=3, lw=1, color=plt.cm.tab20(n % 20))
+        points = centres[labels == track]
+        ax.plot(points["x_mm"], points["z_mm"], "-o", ms=3, lw=1, color=plt.cm.tab20(n % 20))
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("z, distance from the camera (mm)")
-    ax.set_title(f"session {session}, clip {clip}: {len(set(labels))} tracks from {len(part)} measurements", fontsize=9)
+    ax.set_title(f"session {centres['session'].iloc[0]}, clip {centres['clip'].iloc[0]}: {len(set(labels))} tracks from {len(centres)} measurements",
+                 fontsize=9)
     ax.set_aspect("equal")
     fig.tight_layout()
     return fig

@@ -154,19 +154,17 @@ def plot_refinement(image_left, image_right, uv_left, uv_before, uv_after, uv_tr
     return fig
 
 
-def plot_measured_vs_true(annotated, title: str = "", ax=None):
+def plot_measured_vs_true(annotated, numbers: dict, title: str = "", ax=None):
     """Measured against true length of the kept fish, per scene, with RMSE and bad matches in the legend.
 
-    Drawn into a given ``ax``, the figure's layout is left to its owner.
+    ``numbers``: each scene's :func:`fishnb.evaluate.summary` (:func:`fishnb.evaluate.scene_summaries`
+    of ``annotated``).  Drawn into a given ``ax``, the figure's layout is left to its owner.
     """
-    from fishnb.evaluate import summary
-
     new_figure = ax is None
     fig, ax = figure_axes(ax, figsize=(5.5, 5))
     for scene, rows in annotated.groupby("scene", sort=False):
-        numbers = summary(rows)
         kept = rows[(rows["status"] == "measured") & rows["good_match"]]
-        ax.scatter(kept["true_length_mm"], kept["length_mm"], s=12, label=f"{scene}: RMSE {numbers['rmse_mm']:.2f} mm, bad {numbers['bad_match_pct']:.1f} %, n={numbers['n_measured']}")
+        ax.scatter(kept["true_length_mm"], kept["length_mm"], s=12, label=f"{scene}: RMSE {numbers[scene]['rmse_mm']:.2f} mm, bad {numbers[scene]['bad_match_pct']:.1f} %, n={numbers[scene]['n_measured']}")
     ax.plot([10, 85], [10, 85], color="k", lw=0.7)
     ax.set_xlabel("true length (mm)")
     ax.set_ylabel("measured length (mm)")
