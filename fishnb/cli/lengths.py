@@ -8,11 +8,14 @@ from fishnb.cli.common import PIXELS, claim
 
 PARSER = dict(help="fish lengths from stereo keypoints",
               description="Triangulate stereo keypoints through the glass and write one length per fish.")
-RIG_HELP = "calibration, recognised by content: rig.json, OpenCV YAML/XML, StereoMorph calibration (DLT), MATLAB .mat/.json"
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--rig", required=True, type=Path, help=RIG_HELP)
+    from fishnb.formats.stereomorph import DEFAULT_LANDMARKS
+    from fishnb.lengths import DEFAULT_KEYPOINT_SD_PX
+
+    p.add_argument("--rig", required=True, type=Path,
+                   help="calibration, recognised by content: rig.json, OpenCV YAML/XML, StereoMorph calibration (DLT), MATLAB .mat/.json")
     p.add_argument(
         "--keypoints", required=True, type=Path,
         help="keypoints, recognised by content: CSV fish,keypoint,u_left,v_left,u_right,v_right; EventMeasure point pairs "
@@ -21,10 +24,10 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, type=Path, help="output CSV, one row per fish")
     p.add_argument("--refine", action="store_true", help="refine each 3D point on its reprojection error")
     p.add_argument("--keypoint-sd-px", type=PIXELS, default=None, metavar="SIGMA",
-                   help="per-axis pixel standard deviation of keypoints without an sd_px cell, for length_sd_mm (default 1 px)")
+                   help=f"per-axis pixel standard deviation of keypoints without an sd_px cell, for length_sd_mm (default {DEFAULT_KEYPOINT_SD_PX:g} px)")
     p.add_argument(
-        "--landmarks", type=_landmark_prefixes, default=("HT", "CFP"), metavar="HEAD,TAIL",
-        help="StereoMorph landmark prefixes of the head and tail points: fish n is HEAD_n, TAIL_n (default HT,CFP)",
+        "--landmarks", type=_landmark_prefixes, default=DEFAULT_LANDMARKS, metavar="HEAD,TAIL",
+        help=f"StereoMorph landmark prefixes of the head and tail points: fish n is HEAD_n, TAIL_n (default {','.join(DEFAULT_LANDMARKS)})",
     )
     p.add_argument("--viame", type=Path, metavar="DIR", help="also write DIR/left.csv and DIR/right.csv as VIAME CSV for DIVE")
 
