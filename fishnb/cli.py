@@ -689,15 +689,19 @@ The loop:
 Annotations are recognised by content: a COCO keypoints JSON, a YOLO-pose folder
 (dataset.yaml, images/, labels/), a DeepLabCut CollectedData CSV or a fishnb dataset
 folder. Keypoints a file lacks are missing, not zero; a quality class per fish
-(COCO attribute "quality": low, medium, high; YOLO: fishnb's .quality sidecars) is
-optional: without it the quality stage is skipped. Images of any size, grey or colour,
-and images without fish are fine.
+(COCO attribute "quality": low, medium, high; YOLO: fishnb's .quality sidecars; COCO
+and DeepLabCut: a CSV NAME.quality.csv beside the file or --quality, columns image,
+fish, quality) is optional: without it the quality stage is skipped. Images of any
+size, grey or colour, and images without fish are fine.
 
 --minutes is the wall-clock budget of the training (the held-out evaluation comes on
-top): a share for the detector, the rest for the keypoint stage; each keeps its best
-checkpoint on held-out images (--val, or a share of the image files). The summary
-gives the held-out box recall, the median keypoint error per keypoint, the head-tail
-order and the learning curves; its last line names the model folder, which
+top): a share for the detector (its backbone kept, trained on small crops around your
+fish, stopped when its last validations, quality head and export, priced from the
+steps and validations the run measured, would no longer fit), the rest for the
+keypoint stage; each keeps its best checkpoint on held-out images (--val, or a share
+of the image files). The summary gives the held-out box recall, the median keypoint
+error per keypoint, the head-tail order, the learning curves and the seconds each
+phase was planned and took; its last line names the model folder, which
 fishnb detect --model, fishnb measure --model and the notebooks accept.
 Needs the training extra: pip install -r fishnb/train/requirements.txt"""
 
@@ -722,13 +726,20 @@ def _add_train(sub, common):
     p.add_argument("--images", type=Path, metavar="DIR", help="folder that holds the images a COCO or DeepLabCut file names (default: found beside it)")
     p.add_argument("--keypoint-map", type=_keypoint_map, default={}, metavar="FISHNB=THEIRS,...",
                    help="keypoints named otherwise in your files, e.g. dorsal_fin=backfin,caudal_fin=tail")
+    p.add_argument("--quality", type=Path, metavar="CSV",
+                   help="quality sidecar (columns image, fish, quality) of the one COCO or DeepLabCut ANNOTATIONS file "
+                        "(default: NAME.quality.csv beside each file, where there is one)")
     p.add_argument("--minutes", type=number(0.5, 100_000), default=15.0, help="wall-clock training budget (default %(default)s)")
     p.add_argument("--init", default="shipped", metavar="shipped|scratch|MODEL",
                    help="start from the shipped models (default), from untrained ones (scratch), or from a model folder an earlier run wrote")
-    p.add_argument("--detector-share", type=number(0, 1, low_open=True), default=0.4, help="share of the budget for the detector (default %(default)s)")
+    p.add_argument("--detector-share", type=number(0, 1, low_open=True), default=0.5, help="share of the budget for the detector (default %(default)s)")
     p.add_argument("--imgsz", type=number(64, 4096, integer=True), default=1024, help="detector input size, as at inference (default %(default)s)")
-    p.add_argument("--crop", type=number(64, 4096, integer=True), default=640, help="detector training crops cut at that scale (default %(default)s)")
-    p.add_argument("--batch", type=number(1, 256, integer=True), default=8, help="detector batch (default %(default)s)")
+    p.add_argument("--crop", type=number(64, 4096, integer=True), default=320,
+                   help="detector training crops of this size, cut around labelled fish at the --imgsz scale (default %(default)s)")
+    p.add_argument("--crops-per-image", type=number(1, 64, integer=True), default=4, help="detector training crops per image (default %(default)s)")
+    p.add_argument("--freeze", type=number(0, 23, integer=True), default=10,
+                   help="fine-tuning keeps the detector's first FREEZE layers as they are (10: its backbone but the last block; 0: all train; default %(default)s)")
+    p.add_argument("--batch", type=number(1, 256, integer=True), default=16, help="detector batch (default %(default)s)")
     p.add_argument("--kp-batch", type=number(1, 1024, integer=True), default=32, help="keypoint-stage batch (default %(default)s)")
     p.add_argument("--seed", type=SEED, default=0, help="held-out split and training seed (default %(default)s)")
     p.add_argument("--device", default="cpu", help="cpu, or 0 for the first CUDA GPU (default %(default)s)")
@@ -750,14 +761,18 @@ def _run_train(args, timer: StageTimer) -> int:
     from fishnb.train.summary import own_summary_lines
 
     starting_models(args.init)  # a wrong --init is refused before any work
+    if args.quality is not None and len(args.annotations) > 1:
+        raise FishnbInputError(f"--quality {args.quality}: one sidecar is for one ANNOTATIONS file; with {len(args.annotations)}, "
+                               "put each file's beside it as NAME.quality.csv")
     with _claim(args, args.out, folder=True):
         with timer.stage("import"):
-            train = [read_annotations(path, args.keypoint_map, args.images) for path in args.annotations]
+            train = [read_annotations(path, args.keypoint_map, args.images, args.quality) for path in args.annotations]
             val = [read_annotations(path, args.keypoint_map, args.images) for path in args.val or []]
         for annotations in train + val:
             print(annotations.describe())
         settings = TrainSettings(minutes=args.minutes, init=args.init, val_share=args.val_share, detector_share=args.detector_share,
-                                 imgsz=args.imgsz, crop=args.crop, batch=args.batch, kp_batch=args.kp_batch, seed=args.seed, device=args.device)
+                                 imgsz=args.imgsz, crop=args.crop, crops_per_image=args.crops_per_image, freeze=args.freeze, batch=args.batch,
+                                 kp_batch=args.kp_batch, seed=args.seed, device=args.device)
         with timer.stage("train"):
             summary = train_own(train, args.out, settings, val or None, progress=not args.no_progress,
                                 command="fishnb " + shlex.join(args.argv))

@@ -27,7 +27,7 @@ from fishnb.formats import (
     write_viame_detections,
     write_yolo,
 )
-from fishnb.keypoints import KEYPOINTS
+from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from tests.train_cases import toy_dataset
 
 SAMPLE_IMAGE = Path(__file__).parents[1] / "data" / "sample" / "sessions" / "images" / "left" / "s00_c0000_f00.jpg"
@@ -277,6 +277,84 @@ def test_malformed_deeplabcut_files_are_refused(tmp_path, text, message):
     with pytest.raises(FishnbInputError, match=message) as caught:
         read_annotations(path, parse_keypoint_map("mouth=snout,caudal_fin=tail"))
     assert str(path) in str(caught.value)
+
+
+# ---------------------------------------------------------------- quality sidecars
+
+
+def _without_quality(labelled, folder: Path) -> Path:
+    """A COCO file of ``labelled`` whose fish carry no quality attribute."""
+    folder.mkdir(exist_ok=True)
+    path = write_coco(labelled, folder / "labels.json")
+    document = json.loads(path.read_text())
+    for entry in document["annotations"]:
+        entry["attributes"] = {}
+    path.write_text(json.dumps(document))
+    return path
+
+
+def test_quality_sidecar_beside_a_coco_file_round_trips(tmp_path, labelled):
+    path = _without_quality(labelled, tmp_path / "out")
+    assert not read_annotations(path).has_quality
+    names = [image["file_name"] for image in json.loads(path.read_text())["images"]]
+    rows = [f"{name},{n + 1},{QUALITY_CLASSES[q]}" for item, name in zip(labelled, names) for n, q in enumerate(item.quality) if q >= 0]
+    (tmp_path / "out" / "labels.quality.csv").write_text("image,fish,quality\n" + "\n".join(rows) + "\n")
+    back = read_annotations(path)
+    _assert_same(labelled, back.images)  # the qualities the attributes had, the fish without one still without
+    assert back.has_quality and any("quality classes of 2 fish from" in note for note in back.notes)
+
+
+def test_a_named_sidecar_wins_over_the_coco_attribute(tmp_path, labelled):
+    path = write_coco(labelled, tmp_path / "labels.json")
+    sidecar = tmp_path / "checked.csv"
+    sidecar.write_text("image,fish,quality,comment\ngrey.png,1,high,file name alone: unique\npics/a.png,2,1,\n")
+    back = read_annotations(path, quality=sidecar)
+    assert [item.quality.tolist() for item in back.images] == [[2, 1], [2], []]
+    assert [item.quality.tolist() for item in read_annotations(path).images] == [[2, -1], [0], []]  # the attribute, without it
+
+
+MULTI = """scorer,alice,alice,alice,alice,alice,alice,alice,alice
+individuals,fish1,fish1,fish1,fish1,fish2,fish2,fish2,fish2
+bodyparts,mouth,mouth,caudal_fin,caudal_fin,mouth,mouth,caudal_fin,caudal_fin
+coords,x,y,x,y,x,y,x,y
+labeled-data/tank1/img001.png,NaN,NaN,NaN,NaN,1,2,40,2
+labeled-data/tank1/img002.png,1,2,40,2,60,50,90,52
+"""
+
+
+def test_quality_sidecar_of_a_deeplabcut_file_names_fish_by_number_or_individual(tmp_path):
+    path = _dlc(tmp_path, MULTI)
+    assert not read_annotations(path).has_quality
+    path.with_name("CollectedData_alice.quality.csv").write_text(
+        "image,fish,quality\nlabeled-data/tank1/img001.png,1,high\nimg002.png,fish2,low\nimg002.png,1,medium\n")
+    back = read_annotations(path)
+    assert [item.quality.tolist() for item in back.images] == [[2], [1, 0]]  # fish 1 of img001 is fish2, its only one
+
+
+@pytest.mark.parametrize("text, message", [
+    ("image,fish,quality\nimg001.png,1,great\n", r"line 2, field 'quality': quality 'great' is not one of low, medium, high"),
+    ("image,fish\nimg001.png,1\n", r"line 1: no column 'quality'"),
+    ("image,fish,quality\nimg001.png,,low\n", r"line 2, field 'fish': empty"),
+    ("image,fish,quality\nimg001.png,1,low\nimg009.png,1,low\n", r"line 3, field 'image': no image 'img009.png' in "),
+    ("image,fish,quality\nimg001.png,2,low\n", r"line 2, field 'fish': image 'img001.png' has 1 fish in .*, no fish '2'"),
+    ("image,fish,quality\nimg002.png,fish3,low\n", r"line 2, field 'fish': image 'img002.png' has 2 fish in .*, no fish 'fish3'"),
+    ("image,fish,quality\nimg002.png,1,low\n\nimg002.png,1,high\n", r"line 4, field 'fish': fish '1' of image 'img002.png' is given twice \(also line 2\)"),
+])
+def test_malformed_quality_sidecars_are_refused(tmp_path, text, message):
+    path = _dlc(tmp_path, MULTI)
+    sidecar = path.with_name("CollectedData_alice.quality.csv")
+    sidecar.write_text(text)
+    with pytest.raises(FishnbInputError, match=message) as caught:
+        read_annotations(path)
+    assert str(sidecar) in str(caught.value)
+
+
+def test_quality_sidecars_are_for_coco_and_deeplabcut(tmp_path, labelled):
+    folder = write_yolo(labelled, tmp_path / "yolo")
+    with pytest.raises(FishnbInputError, match="keeps quality classes in .quality files"):
+        read_annotations(folder, quality=tmp_path / "q.csv")
+    with pytest.raises(FishnbInputError, match="no such quality sidecar"):
+        read_annotations(write_coco(labelled, tmp_path / "labels.json"), quality=tmp_path / "q.csv")
 
 
 # ---------------------------------------------------------------- recognising, keypoint maps

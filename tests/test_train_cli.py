@@ -106,6 +106,22 @@ def test_summary_reports_the_split_the_rounds_and_the_skipped_quality_stage(firs
     assert (model / "summary.md").read_text().startswith("# fishnb train: summary")
 
 
+def test_summary_gives_each_phase_planned_and_taken(first_run):
+    status, out, model = first_run
+    summary = json.loads((model / "summary.json").read_text())
+    timing, detector = summary["time"], summary["detector"]
+    assert [phase["phase"] for phase in timing["phases"]] == [
+        "preparation", "detector, starting weights", "detector, training", "detector, last validations", "detector, quality head", "detector, export",
+        "keypoint stage, starting weights", "keypoint stage, training", "keypoint stage, export"]
+    assert sum(phase["seconds"] for phase in timing["phases"]) == pytest.approx(timing["seconds"], abs=1.0)  # the phases are the whole run
+    planned = {phase["phase"]: phase["planned_seconds"] for phase in timing["phases"]}
+    assert planned["detector, last validations"] > 0 and planned["detector, export"] > 0
+    assert planned["detector, quality head"] == 0  # no quality classes: no quality head to wait for
+    assert detector["steps"] > 0 and detector["frozen_layers"] == 10 and detector["measured"]["step_seconds"] > 0
+    assert detector["crops"] == {"train": 4 * 10, "val": 4 * 2, "size": 160}  # four crops per image, the held-out images' too
+    assert "time (planned / taken, s): preparation - / " in out and "frozen" in out
+
+
 def test_the_loop_prelabel_then_train_again_from_the_model(first_run, labelled):
     """The model pre-labels images as a YOLO-pose folder; a second model trains on everything, starting from the first."""
     _, _, model = first_run
@@ -128,6 +144,8 @@ def test_bad_train_input_is_one_line(labelled, tmp_path, capsys):
     assert "not a model folder" in capsys.readouterr().err
     assert main(["train", str(labelled), "--out", str(tmp_path / "run"), "--keypoint-map", "fin=tail"]) == 2
     assert "'fin' is not a fishnb keypoint" in capsys.readouterr().err
+    assert main(["train", str(labelled), str(labelled), "--quality", str(tmp_path / "q.csv"), "--out", str(tmp_path / "run")]) == 2
+    assert "one sidecar is for one ANNOTATIONS file" in capsys.readouterr().err
 
 
 def test_keypoint_stage_rebuilt_from_onnx_computes_the_export(training, rng, tmp_path):

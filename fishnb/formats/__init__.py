@@ -15,6 +15,7 @@ from fishnb.formats.annotations import (
     annotations_table,
     detections_as_images,
     parse_keypoint_map,
+    read_quality_sidecar,
 )
 from fishnb.formats.coco import read_coco, write_coco
 from fishnb.formats.deeplabcut import read_deeplabcut
@@ -54,6 +55,7 @@ __all__ = [
     "read_coco",
     "read_deeplabcut",
     "read_eventmeasure",
+    "read_quality_sidecar",
     "read_stereo_keypoints",
     "read_stereomorph_shapes",
     "read_viame",

@@ -20,11 +20,30 @@ dorsal_fin=backfin,caudal_fin=tail``).  A keypoint a file does not give is
 missing (NaN, visibility 0), never a zero.  A fish without a box gets one
 around its keypoints.  Every malformed entry is refused with the file, the
 entry and the field.
+
+A quality class per fish is optional.  COCO gives it as the attribute
+``quality``, fishnb's YOLO folders in ``.quality`` files; for COCO and
+DeepLabCut files (DeepLabCut has no place for it) a quality sidecar
+(:func:`read_quality_sidecar`) is a CSV beside the file, ``NAME.quality.csv``
+(``labels.json`` -> ``labels.quality.csv``), or named with ``--quality``::
+
+    image,fish,quality
+    tank/0001.jpg,1,high
+    tank/0001.jpg,2,low
+
+``image`` as the annotation file names it (COCO ``file_name``, DeepLabCut's
+frame path), or its file name alone where that is unique; ``fish`` the
+fish's number in that image, from 1, in the file's order (COCO: its
+annotations of that image; DeepLabCut: its individuals labelled in that
+frame), or a DeepLabCut individual's name; ``quality`` ``low``, ``medium``,
+``high`` or 0, 1, 2.  Fish the sidecar leaves out keep what the file gives
+(none, or COCO's attribute); a sidecar's class wins over the attribute.
 """
 
+import csv
 import json
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -284,3 +303,95 @@ def json_number(value, where: str, field_name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
         raise FishnbInputError(f"{where}, field {field_name!r}: {json.dumps(value)} is not a finite number")
     return float(value)
+
+
+# ---------------------------------------------------------------- quality sidecar
+
+QUALITY_SIDECAR_COLUMNS = ("image", "fish", "quality")
+
+
+def quality_sidecar_path(path: Path) -> Path:
+    """Where the quality sidecar of an annotation file lies: ``NAME.quality.csv`` beside it."""
+    return path.with_name(f"{path.stem}.quality.csv")
+
+
+@dataclass(frozen=True)
+class QualitySidecar:
+    """The rows of a quality sidecar (module docstring): ``{(image, fish): (quality index, line)}``."""
+
+    path: Path
+    rows: dict
+
+    def apply(self, images: list[LabelledImage], names: list[str], fish_names: list[list[list[str]]], source: Path) -> tuple[list[LabelledImage], list[str]]:
+        """``images`` with the sidecar's classes; ``names[i]``: what the annotation file calls image ``i``;
+        ``fish_names[i][n]``: what fish ``n`` of it may be called besides its number.  Every row must name a fish."""
+        by_name, by_file = {}, {}
+        for i, name in enumerate(names):
+            by_name[_image_key(name)] = i
+            by_file.setdefault(Path(_image_key(name)).name, []).append(i)
+        qualities = [item.quality.copy() for item in images]
+        for (image, fish), (quality, line) in self.rows.items():
+            where = f"{self.path}, line {line}"
+            index = by_name.get(_image_key(image))
+            if index is None:
+                found = by_file.get(Path(_image_key(image)).name, [])
+                if len(found) > 1:
+                    raise FishnbInputError(f"{where}, field 'image': {image!r} is the file name of {len(found)} images of {source}; "
+                                           "give its path as the annotation file names it")
+                if not found:
+                    raise FishnbInputError(f"{where}, field 'image': no image {image!r} in {source}")
+                index = found[0]
+            keys = {str(n + 1): n for n in range(len(images[index]))}
+            for n, aliases in enumerate(fish_names[index]):
+                keys.update({alias: n for alias in aliases})
+            if fish not in keys:
+                raise FishnbInputError(f"{where}, field 'fish': image {image!r} has {len(images[index])} fish in {source}, no fish {fish!r} "
+                                       "(a number from 1 in the file's order" + (", or an individual's name)" if any(fish_names[index]) else ")"))
+            qualities[index][keys[fish]] = quality
+        note = f"quality classes of {len(self.rows)} fish from {self.path}"
+        return [replace(item, quality=quality) for item, quality in zip(images, qualities)], [note]
+
+
+def _image_key(name: str) -> str:
+    return str(name).strip().replace("\\", "/").removeprefix("./")
+
+
+def read_quality_sidecar(path: str | Path) -> QualitySidecar:
+    """A quality sidecar CSV (module docstring); a malformed row is refused with the file, its line and the field."""
+    path = Path(path)
+    if not path.is_file():
+        raise FishnbInputError(f"{path}: no such quality sidecar; a CSV with columns {', '.join(QUALITY_SIDECAR_COLUMNS)}")
+    with path.open(newline="", encoding="utf-8-sig", errors="replace") as handle:
+        reader = csv.DictReader(handle)
+        header = [name.strip() for name in reader.fieldnames or []]
+        missing = [name for name in QUALITY_SIDECAR_COLUMNS if name not in header]
+        if missing:
+            raise FishnbInputError(f"{path}, line 1: no column {', '.join(map(repr, missing))}; a quality sidecar has the columns "
+                                   f"{', '.join(QUALITY_SIDECAR_COLUMNS)} (e.g. tank/0001.jpg,1,high)")
+        reader.fieldnames = header
+        rows = {}
+        for row in reader:
+            line = reader.line_num
+            cells = {name: (row.get(name) or "").strip() for name in QUALITY_SIDECAR_COLUMNS}
+            if not any(cells.values()):
+                continue
+            for name in ("image", "fish", "quality"):
+                if not cells[name]:
+                    raise FishnbInputError(f"{path}, line {line}, field {name!r}: empty")
+            quality = quality_index(cells["quality"], f"{path}, line {line}, field 'quality'")
+            key = (cells["image"], cells["fish"])
+            if key in rows:
+                raise FishnbInputError(f"{path}, line {line}, field 'fish': fish {key[1]!r} of image {key[0]!r} is given twice "
+                                       f"(also line {rows[key][1]})")
+            rows[key] = (quality, line)
+    return QualitySidecar(path, rows)
+
+
+def with_quality_sidecar(annotations: Annotations, sidecar: QualitySidecar | None, names: list[str],
+                         fish_names: list[list[list[str]]] | None = None) -> Annotations:
+    """``annotations`` with the classes of ``sidecar`` (none: as they are); ``names``, ``fish_names``: :meth:`QualitySidecar.apply`."""
+    if sidecar is None:
+        return annotations
+    fish_names = fish_names or [[[] for _ in range(len(item))] for item in annotations.images]
+    images, notes = sidecar.apply(annotations.images, names, fish_names, annotations.path)
+    return replace(annotations, images=images, notes=annotations.notes + notes)

@@ -16,7 +16,8 @@ annotations of other categories are left out.  ``file_name`` is looked up
 relative to the JSON's folder, its ``images/`` subfolder, the ``images/``
 folder beside it (CVAT's export puts the JSON in ``annotations/``) and
 ``--images DIR``.  An optional attribute ``quality`` (``low``, ``medium``,
-``high``) is the fish's quality class; ``score`` marks a prediction.
+``high``) is the fish's quality class, or a quality sidecar gives it
+(:mod:`fishnb.formats.annotations`); ``score`` marks a prediction.
 """
 
 import json
@@ -30,6 +31,7 @@ from fishnb.formats.annotations import (
     N_KEYPOINTS,
     Annotations,
     LabelledImage,
+    QualitySidecar,
     box_notes,
     find_image,
     json_number,
@@ -37,6 +39,7 @@ from fishnb.formats.annotations import (
     keypoint_notes,
     labelled_image,
     quality_index,
+    with_quality_sidecar,
 )
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.output import write_json
@@ -121,13 +124,14 @@ def _fish(path: Path, index: int, entry: dict, columns: np.ndarray, count: int) 
     return fish
 
 
-def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, folders: list[Path] = ()) -> Annotations:
-    """The images and fish of a COCO keypoints JSON (module docstring); ``folders`` are searched for the images first."""
+def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, folders: list[Path] = (), quality: QualitySidecar | None = None) -> Annotations:
+    """The images and fish of a COCO keypoints JSON (module docstring); ``folders`` are searched for the images first;
+    ``quality``: a quality sidecar's classes for its fish."""
     path = Path(path)
     data = _load(path)
     columns, notes = _categories(path, data, keypoint_map or {})
     search = [*folders, path.parent, path.parent / "images", path.parent.parent / "images"]
-    images, order = {}, []
+    images, order, names = {}, [], []
     for i, entry in enumerate(data["images"]):
         where = f"{path}, {_entry_name('image', i, entry)}"
         if not isinstance(entry, dict) or "id" not in entry or not isinstance(entry.get("file_name"), str):
@@ -141,6 +145,7 @@ def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, fold
             size = image_size(file)
         images[entry["id"]] = (file, size, [])
         order.append(entry["id"])
+        names.append(entry["file_name"])
     skipped = 0
     for i, entry in enumerate(data["annotations"]):
         if not isinstance(entry, dict):
@@ -161,7 +166,7 @@ def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, fold
         made += boxes
     if skipped:
         notes.append(f"{skipped} annotations of categories without keypoints left out")
-    return Annotations(path, "coco", result, notes + box_notes(made, sum(len(item) for item in result)))
+    return with_quality_sidecar(Annotations(path, "coco", result, notes + box_notes(made, sum(len(item) for item in result))), quality, names)
 
 
 def coco_document(images: list[LabelledImage], folder: Path) -> dict:

@@ -19,7 +19,9 @@ pixel (matplotlib's ``imshow``), fishnb's convention, so they are used as
 they are; every labelled keypoint counts as visible (DeepLabCut has no flag
 for hidden ones), and a likelihood column (machine labels) is ignored.
 The multi-animal individual ``single`` (DeepLabCut's unique bodyparts) is
-not a fish.  Boxes are drawn around each fish's keypoints.
+not a fish.  Boxes are drawn around each fish's keypoints.  Quality classes
+come from a quality sidecar, where there is one (:mod:`fishnb.formats.annotations`:
+a fish is named by its number in the frame or its individual's name).
 """
 
 import csv
@@ -28,7 +30,17 @@ from pathlib import Path
 import numpy as np
 
 from fishnb.errors import FishnbInputError
-from fishnb.formats.annotations import N_KEYPOINTS, Annotations, box_notes, find_image, keypoint_columns, keypoint_notes, labelled_image
+from fishnb.formats.annotations import (
+    N_KEYPOINTS,
+    Annotations,
+    QualitySidecar,
+    box_notes,
+    find_image,
+    keypoint_columns,
+    keypoint_notes,
+    labelled_image,
+    with_quality_sidecar,
+)
 from fishnb.validate import image_size
 
 HEADER_ROWS = ("scorer", "individuals", "bodyparts", "coords")
@@ -85,8 +97,9 @@ def _value(cell: str, where: str) -> float:
     return value
 
 
-def read_deeplabcut(path: str | Path, keypoint_map: dict[str, str] | None = None, folders: list[Path] = ()) -> Annotations:
-    """The frames and fish of a DeepLabCut CollectedData CSV (module docstring)."""
+def read_deeplabcut(path: str | Path, keypoint_map: dict[str, str] | None = None, folders: list[Path] = (),
+                    quality: QualitySidecar | None = None) -> Annotations:
+    """The frames and fish of a DeepLabCut CollectedData CSV (module docstring); ``quality``: a quality sidecar's classes for its fish."""
     path = Path(path)
     with path.open(newline="", encoding="utf-8-sig", errors="replace") as handle:
         rows = list(csv.reader(handle))
@@ -99,7 +112,7 @@ def read_deeplabcut(path: str | Path, keypoint_map: dict[str, str] | None = None
     if UNIQUE in {individual for individual, _ in groups}:
         notes.append(f"DeepLabCut's unique bodyparts (individual '{UNIQUE}') left out: they belong to no fish")
     search = [*folders, path.parent.parent.parent, path.parent]
-    items, made, seen = [], 0, set()
+    items, made, seen, names, individuals_of = [], 0, set(), [], []
     for number, row in enumerate(rows[len(header):], len(header) + 1):
         if not row or not "".join(row).strip():
             continue
@@ -113,7 +126,7 @@ def read_deeplabcut(path: str | Path, keypoint_map: dict[str, str] | None = None
         if len(row) < len(header["coords"]):
             row = row + [""] * (len(header["coords"]) - len(row))
         image = find_image(name, search, f"{where}, column 1")
-        fish = []
+        fish, labelled_individuals = [], []
         for individual in individuals:
             keypoints = np.full((N_KEYPOINTS, 2), np.nan)
             for k, column in enumerate(columns):
@@ -124,7 +137,11 @@ def read_deeplabcut(path: str | Path, keypoint_map: dict[str, str] | None = None
             labelled = np.isfinite(keypoints).all(axis=1)
             if labelled.any():
                 fish.append({"keypoints": np.where(labelled[:, None], keypoints, np.nan), "visibility": np.where(labelled, 2, 0)})
+                labelled_individuals.append([individual])
         item, boxes = labelled_image(image, image_size(image), fish, where)
         items.append(item)
+        names.append(name)
+        individuals_of.append(labelled_individuals)
         made += boxes
-    return Annotations(path, "deeplabcut", items, notes + box_notes(made, sum(len(item) for item in items)))
+    annotations = Annotations(path, "deeplabcut", items, notes + box_notes(made, sum(len(item) for item in items)))
+    return with_quality_sidecar(annotations, quality, names, individuals_of)

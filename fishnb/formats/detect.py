@@ -15,7 +15,7 @@ import json
 from pathlib import Path
 
 from fishnb.errors import FishnbInputError
-from fishnb.formats.annotations import Annotations
+from fishnb.formats.annotations import Annotations, quality_sidecar_path, read_quality_sidecar
 from fishnb.formats.coco import read_coco
 from fishnb.formats.deeplabcut import read_deeplabcut
 from fishnb.formats.eventmeasure import read_eventmeasure
@@ -183,19 +183,25 @@ def annotation_kind(path: str | Path) -> str:
                            "CollectedData CSV (first cell 'scorer') or a YOLO-pose folder (dataset.yaml, images/, labels/)")
 
 
-def read_annotations(path: str | Path, keypoint_map: dict[str, str] | None = None, images: str | Path | None = None) -> Annotations:
+def read_annotations(path: str | Path, keypoint_map: dict[str, str] | None = None, images: str | Path | None = None,
+                     quality: str | Path | None = None) -> Annotations:
     """Read any annotation set :func:`annotation_kind` recognises.
 
     ``keypoint_map`` (fishnb name -> theirs, :func:`fishnb.formats.annotations.parse_keypoint_map`)
     names keypoints that differ from fishnb's; ``images`` is a folder to
     look for the image files in (COCO and DeepLabCut name them relative to
-    somewhere else).
+    somewhere else).  ``quality``: a quality sidecar CSV for a COCO or
+    DeepLabCut file (default: ``NAME.quality.csv`` beside it, where there is
+    one; :func:`fishnb.formats.annotations.read_quality_sidecar`).
     """
     path, keypoint_map = Path(path), keypoint_map or {}
     kind = annotation_kind(path)
     folders = [Path(images)] if images is not None else []
-    if kind == "coco":
-        return read_coco(path, keypoint_map, folders)
-    if kind == "deeplabcut":
-        return read_deeplabcut(path, keypoint_map, folders)
+    if kind in ("coco", "deeplabcut"):
+        beside = quality_sidecar_path(path)
+        sidecar = read_quality_sidecar(quality) if quality is not None else read_quality_sidecar(beside) if beside.is_file() else None
+        return (read_coco if kind == "coco" else read_deeplabcut)(path, keypoint_map, folders, sidecar)
+    if quality is not None:
+        raise FishnbInputError(f"{quality}: a quality sidecar is for COCO and DeepLabCut files; {path} is a YOLO-pose folder, "
+                               "which keeps quality classes in .quality files beside its labels")
     return read_yolo(path.parent if path.is_file() else path, keypoint_map)

@@ -13,8 +13,11 @@ gain and cuts ``crop_size`` (640) windows from it, so fish have the size the
 network sees at inference while an epoch costs ``(640 / 1024)^2`` of a
 full-input one.  Fish cut by a window keep the part inside it (their keypoints
 outside get visibility 0); fish with less than ``min_visible`` of their box
-inside are dropped.  Quality labels are not written: ultralytics' augmentation
-would not keep them attached, and stage 2 reads them from the full images.
+inside are dropped.  Windows lie at random, or (``around_fish``, what
+``fishnb train`` fine-tunes on) each around a labelled fish chosen at random,
+shifted by up to a quarter window, so that small windows still hold fish.
+Quality labels are not written: ultralytics' augmentation would not keep them
+attached, and stage 2 reads them from the full images.
 """
 
 from pathlib import Path
@@ -84,6 +87,17 @@ def crop_item(item: LabelledImage, gain_xy, window_px: tuple[int, int, int, int]
     )
 
 
+def _window(item: LabelledImage, gain_xy, scaled_size, window, rng: np.random.Generator, around_fish: bool) -> tuple[int, int]:
+    """The top-left corner of a ``window`` (w, h) in the scaled image: at random, or around one of ``item``'s fish."""
+    (width, height), (cw, ch) = scaled_size, window
+    if not around_fish or not len(item):
+        return int(rng.integers(0, width - cw + 1)), int(rng.integers(0, height - ch + 1))
+    x1, y1, x2, y2 = item.boxes_px[rng.integers(len(item))]
+    centre = np.array([(x1 + x2) / 2, (y1 + y2) / 2]) * np.asarray(gain_xy) + rng.uniform(-0.25, 0.25, 2) * (cw, ch)
+    corner = np.clip(np.round(centre - np.array([cw, ch]) / 2), 0, [width - cw, height - ch])
+    return int(corner[0]), int(corner[1])
+
+
 def write_dataset_yaml(path: Path, root: Path, train: str, val: str) -> None:
     """An ultralytics dataset yaml for one class ``fish`` with fishnb's five named keypoints."""
     path.write_text(dataset_yaml_text(str(root.resolve()), train, val))
@@ -99,6 +113,7 @@ def prepare_crops(
     seed: int = 0,
     jpeg_quality: int = 95,
     val: list | None = None,
+    around_fish: bool = False,
 ) -> Path:
     """Write an ultralytics pose dataset of crops at the inference scale; returns its ``dataset.yaml``.
 
@@ -106,9 +121,10 @@ def prepare_crops(
     Images of every dataset (both sides) are scaled as the letterbox to
     ``input_size`` scales them; each gives ``crops_per_image`` windows of
     ``crop_size`` at random positions (the whole scaled image where it is
-    smaller).  A ``val_fraction`` of the source images (whole images, never
-    crops of a training image) goes to ``val``, or the images of ``val`` when
-    given (then every image of ``datasets`` trains).
+    smaller), or around its fish (``around_fish``, module docstring).  A
+    ``val_fraction`` of the source images (whole images, never crops of a
+    training image) goes to ``val``, or the images of ``val`` when given (then
+    every image of ``datasets`` trains).
     """
     rng = np.random.default_rng(seed)
     items = labelled_images(datasets)
@@ -127,7 +143,7 @@ def prepare_crops(
         split = "val" if val else "train"
         for k in range(crops_per_image):
             cw, ch = min(crop_size, width), min(crop_size, height)
-            x0, y0 = int(rng.integers(0, width - cw + 1)), int(rng.integers(0, height - ch + 1))
+            x0, y0 = _window(item, (box.gain_x, box.gain_y), (width, height), (cw, ch), rng, around_fish)
             crop = crop_item(item, (box.gain_x, box.gain_y), (x0, y0, cw, ch))
             stem = f"{index:06d}_{k}_{item.image.parent.name}_{item.image.stem}"
             cv2.imwrite(str(out / "images" / split / f"{stem}.jpg"), image[y0 : y0 + ch, x0 : x0 + cw], [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])

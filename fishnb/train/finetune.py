@@ -13,14 +13,19 @@ the held-out evaluation after come on top):
 2. preparation: the starting weights (the shipped models, or a model
    folder, rebuilt from ONNX with their batch norms measured on your images;
    ``init="scratch"``: untrained ones), the detector's training crops at the
-   inference scale (:func:`fishnb.train.dataset.prepare_crops`) and one
-   patch per fish for the keypoint stage
-   (:func:`fishnb.train.keypoint_data.extract_patches`);
+   inference scale, ``crops_per_image`` small windows around labelled fish
+   (:func:`fishnb.train.dataset.prepare_crops`), and one patch per fish for
+   the keypoint stage (:func:`fishnb.train.keypoint_data.extract_patches`);
 3. the detector, for ``detector_share`` of the time left: ultralytics'
-   trainer with a time budget on the crops (no mosaic, no warm-up from
-   trained weights), its best epoch on held-out crops; then its quality
-   head (stage 2, on a few images) when the annotations have quality
-   classes, else the head keeps its weights; exported to ONNX;
+   trainer on the crops (no mosaic, no warm-up from trained weights; from
+   trained weights its first ``freeze`` layers, the backbone, stay as they
+   are, so that a step costs less and the few images cannot spoil the
+   features), its best epoch on held-out crops; then its quality head
+   (stage 2, on a few images) when the annotations have quality classes,
+   else the head keeps its weights; exported to ONNX.  Its training stops
+   when what must follow it would no longer fit (:class:`DetectorReserve`:
+   the last epoch's and ultralytics' final validation, the quality head, the
+   export, estimated from the steps and validations this run measured);
 4. the keypoint stage until the end: a one-cycle schedule over the time
    left, rounds of a sixth of it each validated on held-out fish, the best
    round kept (round 0 is the starting weights, so fine-tuning never ends
@@ -57,10 +62,18 @@ __all__ = ["Budget", "TrainSettings", "split_held_out", "starting_models", "trai
 
 
 SCALE = "n"  # the shipped detector's YOLO11 scale; a model trained from scratch gets the same
-DETECTOR_RESERVE_S = 120.0  # of the detector's time, kept for its last validation, its quality head and the export
 KEYPOINT_RESERVE_S = 10.0  # of the keypoint stage's time, kept for its export
 ROUNDS = 6  # validations of the keypoint stage over its time
 HELD_OUT_CROPS = 24  # held-out images whose crops validate the detector's epochs
+# What follows the detector's training, in forward passes of the network over its inference input (imgsz x imgsz),
+# priced at the cost per input pixel of a forward pass that the run measures on its validations.  Measured on
+# murky images (README, Your own fish): a graded image costs 1.5 passes (its cached features, ultralytics' anchor
+# assignment, its share of the head's epochs), the export 25 (tracing, onnxslim, checks).
+QUALITY_PASSES = 1.5
+EXPORT_PASSES = 25.0
+FORWARD_SHARE = 0.5  # a training step's share that is the forward pass, until a validation is measured (backbone frozen: 1/2, else 1/3)
+RESERVE_SLACK = 1.25  # the estimate times this: a shared machine's speed changes within a run
+STEPS_AVERAGED = 8  # the last training steps whose mean is the next step's time
 
 
 @dataclass(frozen=True)
@@ -70,10 +83,12 @@ class TrainSettings:
     minutes: float = 15.0
     init: str = "shipped"  # "shipped", "scratch" or a model folder
     val_share: float = 0.2
-    detector_share: float = 0.4
+    detector_share: float = 0.5
     imgsz: int = 1024
-    crop: int = 640
-    batch: int = 8
+    crop: int = 320
+    crops_per_image: int = 4
+    freeze: int = 10  # ultralytics layers 0 to freeze - 1 kept when fine-tuning (YOLO11's backbone is 0-10); 0: all train
+    batch: int = 16
     kp_batch: int = 32
     kp_lr: float | None = None  # default: 1e-3 from trained weights, 3e-3 from scratch
     quality_images: int = 24
@@ -113,6 +128,74 @@ class Budget:
 
     def close(self) -> None:
         self.bar.close()
+
+
+class DetectorReserve:
+    """When the detector's training must stop so that what follows it ends within its time, from what this run measured.
+
+    After the step that stops it, ultralytics validates the last epoch and then the best checkpoint again (each a
+    forward pass over the held-out crops); then come the quality head (a forward pass over each graded image at the
+    inference size, then epochs of the head alone) and the ONNX export.  The run measures each training step and
+    each validation (from an epoch's end to its saved checkpoint); a validation now costs the last one scaled by
+    how much slower or faster the steps have become since (a shared machine's load changes), before the first
+    one :data:`FORWARD_SHARE` of a training step per crop.  The cost of a forward pass per input pixel follows,
+    and the quality head and export are priced in it (:data:`QUALITY_PASSES`, :data:`EXPORT_PASSES`).  Training stops at
+    the first step after which one more step and the reserve (times :data:`RESERVE_SLACK`) would pass ``end``.
+    ``clock`` is the wall clock (a test gives a fake one); the methods ``on_*`` are ultralytics trainer callbacks.
+    """
+
+    def __init__(self, end: float, val_crops: int, crop: int, imgsz: int, quality_images: int, batch: int, clock=time.monotonic):
+        self.end, self.val_crops, self.crop, self.imgsz, self.quality_images, self.batch = end, val_crops, crop, imgsz, quality_images, batch
+        self.clock = clock
+        self.steps: list[float] = []
+        self.validations: list[tuple[float, float]] = []  # seconds, and the step's seconds then
+        self.stopped_at: float | None = None
+        self.planned: dict | None = None  # the reserve's parts when training stopped
+        self._mark = self._epoch_end = None
+
+    def step_seconds(self) -> float:
+        return float(np.mean(self.steps[-STEPS_AVERAGED:]))
+
+    def parts(self) -> dict:
+        """The reserve's parts in seconds (needs a measured step)."""
+        if self.validations:
+            seconds, step = self.validations[-1]
+            validation = seconds * self.step_seconds() / step
+        else:
+            validation = FORWARD_SHARE * self.step_seconds() * self.val_crops / self.batch
+        pass_seconds = validation / (self.val_crops * self.crop**2) * self.imgsz**2
+        return {"validations": 2 * validation, "quality_head": self.quality_images * QUALITY_PASSES * pass_seconds, "export": EXPORT_PASSES * pass_seconds}
+
+    def seconds(self) -> float:
+        return RESERVE_SLACK * sum(self.parts().values())
+
+    def on_train_epoch_start(self, trainer=None) -> None:
+        self._mark = self.clock()
+
+    def on_train_batch_end(self, trainer) -> None:
+        now = self.clock()
+        self.steps.append(now - self._mark)
+        self._mark = now
+        if self.stopped_at is None and now + self.step_seconds() + self.seconds() > self.end:
+            self.stopped_at, self.planned = now, {key: RESERVE_SLACK * value for key, value in self.parts().items()}
+        trainer.stop |= self.stopped_at is not None  # the epoch ends here: validated and saved
+
+    def on_train_epoch_end(self, trainer=None) -> None:
+        self._epoch_end = self.clock()
+
+    def on_fit_epoch_end(self, trainer=None) -> None:
+        if self._epoch_end is not None:  # not after ultralytics' final validation, which calls it too
+            self.validations.append((self.clock() - self._epoch_end, self.step_seconds()))
+            self._epoch_end = None
+
+    def callbacks(self, show) -> dict:
+        """The trainer callbacks, ``show(trainer)`` after each step (the progress bar)."""
+        def step(trainer):
+            self.on_train_batch_end(trainer)
+            show(trainer)
+
+        return {"on_train_epoch_start": self.on_train_epoch_start, "on_train_batch_end": step,
+                "on_train_epoch_end": self.on_train_epoch_end, "on_fit_epoch_end": self.on_fit_epoch_end}
 
 
 def starting_models(init: str) -> tuple[Path | None, Path | None]:
@@ -193,7 +276,8 @@ def _run(train_sets, val_sets, out: Path, work: Path, settings: TrainSettings, p
         from fishnb.train.keypoint_data import extract_patches
 
         shuffled = _shuffled(val_images)
-        crops = prepare_crops(train_images, work / "crops", settings.imgsz, settings.crop, 1, seed=settings.seed, val=shuffled[:HELD_OUT_CROPS])
+        crops = prepare_crops(train_images, work / "crops", settings.imgsz, settings.crop, settings.crops_per_image, seed=settings.seed,
+                              val=shuffled[:HELD_OUT_CROPS], around_fish=True)
         extract_patches(train_images, work / "keypoints" / "patches-train", log=log)
         extract_patches(_holding(shuffled, settings.val_fish), work / "keypoints" / "patches-val", log=log)
         summary["preparation_seconds"] = round(budget.elapsed(), 1)
@@ -201,6 +285,9 @@ def _run(train_sets, val_sets, out: Path, work: Path, settings: TrainSettings, p
         summary["detector"] = _detector(crops, train_images, work, settings, detector_init, detector_seconds, graded, budget, log)
         summary["keypoints"] = _keypoint_stage(train_images, work, settings, keypoint_init, graded, budget, log)
         summary["training_seconds"] = round(budget.elapsed(), 1)
+        summary["time"] = {"budget_seconds": budget.seconds, "seconds": summary["training_seconds"],
+                           "phases": [_phase("preparation", None, summary["preparation_seconds"]), *summary["detector"]["phases"],
+                                      *summary["keypoints"]["phases"]]}
     finally:
         budget.close()
     summary["keypoints"]["held_out"] = _keypoints_held_out(work / "keypoints", val_images, log)
@@ -219,7 +306,8 @@ def _keypoints_held_out(folder: Path, images: list[LabelledImage], log) -> dict:
 
 
 def _detector(crops: Path, train_images, work: Path, settings: TrainSettings, init: Path | None, seconds: float, graded: bool, budget: Budget, log) -> dict:
-    """Stage 1 within ``seconds`` (less the reserve), the quality head, the export; returns the summary's part."""
+    """Stage 1 until :class:`DetectorReserve` stops it, the quality head, the export, all within ``seconds``; returns the summary's part."""
+    start = time.monotonic()
     import pandas as pd
 
     from fishnb.train.export import export_onnx
@@ -227,34 +315,50 @@ def _detector(crops: Path, train_images, work: Path, settings: TrainSettings, in
     from fishnb.train.stage1 import train_stage1
     from fishnb.train.stage2 import quality_stage
 
-    start = time.monotonic()
     stage1_init, quality_init = detector_checkpoints(init, work / "init", train_images, settings.imgsz) if init is not None else (None, None)
-    stop = start + max(seconds - DETECTOR_RESERVE_S, 0.0)
-
-    def on_batch(trainer):
-        budget.show(f"detector, epoch {trainer.epoch + 1}")
-        trainer.stop |= time.monotonic() > stop  # the epoch ends here: validated and saved
-
-    # From trained weights half ultralytics' learning rate for short runs (AdamW, 0.002), as the shipped detector was continued.
-    rate = {"optimizer": "AdamW", "lr0": 0.001} if init is not None else {}
+    graded_images = [item for item in train_images if np.any(item.quality >= 0)][: settings.quality_images] if graded else []
+    val_crops = len(list((crops.parent / "images" / "val").glob("*.jpg")))
+    reserve = DetectorReserve(start + seconds, val_crops, settings.crop, settings.imgsz, len(graded_images), settings.batch)
+    # From trained weights half ultralytics' learning rate for short runs (AdamW, 0.002), as the shipped detector was continued;
+    # their backbone stays (ultralytics' freeze: those layers' weights and batch-norm statistics are kept).
+    tuned = {"optimizer": "AdamW", "lr0": 0.001, "freeze": settings.freeze} if init is not None else {}
+    trained = time.monotonic()
     best, stage1_seconds = train_stage1(crops, work, SCALE, settings.crop, epochs=100, batch=settings.batch, device=settings.device, workers=0,
-                                        seed=settings.seed, init=stage1_init, callbacks={"on_train_batch_end": on_batch},
-                                        time=max(stop - time.monotonic(), 1.0) / 3600, mosaic=0.0, patience=1000, verbose=False, **rate)
+                                        seed=settings.seed, init=stage1_init,
+                                        callbacks=reserve.callbacks(lambda trainer: budget.show(f"detector, epoch {trainer.epoch + 1}")),
+                                        time=max(reserve.end - time.monotonic(), 1.0) / 3600, mosaic=0.0, patience=1000, verbose=False, **tuned)
+    validated = time.monotonic()
     results = work / "stage1" / "results.csv"
     history = json.loads(pd.read_csv(results).rename(columns=str.strip).to_json(orient="records")) if results.is_file() else []
     budget.show("detector, quality head")
-    graded_images = [item for item in train_images if np.any(item.quality >= 0)][: settings.quality_images] if graded else []
     quality = quality_stage(best, work / "quality_head.pt", graded_images, settings.imgsz, epochs=10, seed=settings.seed, device=settings.device,
                             balance=True, start_weights=quality_init, log=log)
+    exported = time.monotonic()
     budget.show("detector, export")
     export_onnx(best, work / "quality_head.pt", work / "detector.onnx", settings.imgsz, {"fishnb_version": __version__, "init": settings.init})
-    return {"init": str(init) if init else "untrained yolo11n-pose", "budget_seconds": round(seconds, 1), "seconds": round(time.monotonic() - start, 1),
-            "stage1_seconds": round(stage1_seconds, 1), "epochs": len(history), "history": history, "best": best.name,
-            "quality_stage": {k: v for k, v in quality.items() if k != "history"} if graded_images else None}
+    done = time.monotonic()
+    stopped = reserve.stopped_at or validated  # ultralytics' own stop (its time, or the epochs) validates after it
+    planned = reserve.planned or {key: None for key in ("validations", "quality_head", "export")}
+    training = None if reserve.planned is None else reserve.end - sum(reserve.planned.values()) - trained  # what the reserve left it
+    phases = [_phase("detector, starting weights", None, trained - start), _phase("detector, training", training, stopped - trained),
+              _phase("detector, last validations", planned["validations"], validated - stopped),
+              _phase("detector, quality head", planned["quality_head"], exported - validated), _phase("detector, export", planned["export"], done - exported)]
+    return {"init": str(init) if init else "untrained yolo11n-pose", "budget_seconds": round(seconds, 1), "seconds": round(done - start, 1),
+            "stage1_seconds": round(stage1_seconds, 1), "epochs": len(history), "steps": len(reserve.steps), "history": history, "best": best.name,
+            "frozen_layers": tuned.get("freeze", 0), "crops": {"train": len(list((crops.parent / "images" / "train").glob("*.jpg"))), "val": val_crops,
+                                                              "size": settings.crop},
+            "measured": {"step_seconds": round(float(np.mean(reserve.steps)), 2) if reserve.steps else None,
+                         "validation_seconds": [round(v, 1) for v, _ in reserve.validations]},
+            "phases": phases, "quality_stage": {k: v for k, v in quality.items() if k != "history"} if graded_images else None}
+
+
+def _phase(name: str, planned: float | None, actual: float) -> dict:
+    return {"phase": name, "planned_seconds": None if planned is None else round(planned, 1), "seconds": round(actual, 1)}
 
 
 def _keypoint_stage(train_images, work: Path, settings: TrainSettings, init: Path | None, graded: bool, budget: Budget, log) -> dict:
     """The keypoint stage until the end of the budget, then its export; returns the summary's part."""
+    start = time.monotonic()
     import torch
 
     from fishnb.detect.topdown import load_keypoint_model
@@ -262,7 +366,6 @@ def _keypoint_stage(train_images, work: Path, settings: TrainSettings, init: Pat
     from fishnb.train.keypoint_data import CropSampler
     from fishnb.train.keypoint_stage import box_margins_of, export_keypoint_onnx, train_keypoint_net
 
-    start = time.monotonic()
     folder = work / "keypoints"
     start_weights, width = None, 16
     if init is not None:
@@ -270,19 +373,24 @@ def _keypoint_stage(train_images, work: Path, settings: TrainSettings, init: Pat
         crops = np.stack([sampler.sample(i)[0] for i in range(min(len(sampler), 64))])
         start_weights = keypoint_checkpoint_from_onnx(init, folder / "init.pt", crops)
         width = torch.load(start_weights, map_location="cpu", weights_only=False)["width"]
+    began = time.monotonic()
     minutes = max(budget.left() - KEYPOINT_RESERVE_S, 20.0) / 60
     lr = settings.kp_lr or (1e-3 if init is not None else 3e-3)
     state = train_keypoint_net(folder / "patches-train", folder / "patches-val", folder, epochs=None, batch=settings.kp_batch, lr=lr, width=width,
                                seed=settings.seed, minutes=minutes, init=start_weights, device=settings.device, log=log,
                                round_minutes=minutes / ROUNDS, freeze_quality=not graded, select="all",
                                on_step=lambda done: budget.show(f"keypoint stage, {min(done, 1.0):.0%}"))
+    exported = time.monotonic()
     budget.show("keypoint stage, export")
     fitted = box_margins_of(train_images)
     margins = fitted or (load_keypoint_model(init).box_margins if init is not None else None)
     best = state["best"]
     export_keypoint_onnx(folder / "best.pt", work / "keypoints.onnx", {"fishnb_version": __version__, "init": settings.init, "round": best["epoch"]},
                          margins, best["error_over_sd_rms"])
-    return {"init": str(init) if init else "untrained", "learning_rate": lr, "seconds": round(time.monotonic() - start, 1),
+    done = time.monotonic()
+    phases = [_phase("keypoint stage, starting weights", None, began - start), _phase("keypoint stage, training", 60 * minutes, exported - began),
+              _phase("keypoint stage, export", KEYPOINT_RESERVE_S, done - exported)]
+    return {"init": str(init) if init else "untrained", "learning_rate": lr, "seconds": round(done - start, 1), "phases": phases,
             "rounds": state["epoch"], "selection": state["selection"], "best": best, "history": state["history"],
             "quality_branch": "trained" if graded else "frozen (no quality labels)",
             "box_margins": "fitted to the training fish" if fitted else "the starting model's" if margins else "none (the detector's boxes stay)"}

@@ -103,7 +103,8 @@ def own_summary_lines(summary: dict) -> list[str]:
     detector, keypoints = summary["detector"], summary["keypoints"]
     last = detector["history"][-1] if detector["history"] else {}
     recall = last.get("metrics/recall(B)")
-    lines.append(f"detector: {detector['stage1_seconds'] / 60:.1f} min, {detector['epochs']} epochs"
+    frozen = f", layers 0-{detector['frozen_layers'] - 1} frozen" if detector.get("frozen_layers") else ""
+    lines.append(f"detector: {detector['stage1_seconds'] / 60:.1f} min, {detector['epochs']} epochs ({detector.get('steps', 0)} steps{frozen})"
                  + (f", box recall on held-out crops {recall:.2f} after the last" if recall is not None else ""))
     quality = detector["quality_stage"]
     lines.append(f"quality head: trained on {quality['images']} images, {quality['epochs']} epochs" if quality else
@@ -128,8 +129,19 @@ def own_summary_lines(summary: dict) -> list[str]:
     share = metrics.get("head_tail_right_all")
     lines.append(f"head-tail order right: {_share(share)} of {metrics.get('head_tail_fish_all', 0)} matched fish"
                  + (f" (below {100 * HEAD_TAIL_MIN:.0f} %: train longer or label more fish)" if share is not None and share < HEAD_TAIL_MIN else ""))
+    if "time" in summary:
+        lines.append(time_line(summary["time"]))
     lines.append(f"learning curves: {summary['model']}/learning_curves.png")
     return lines
+
+
+def time_line(timing: dict) -> str:
+    """The training's phases, planned against taken (s); a phase without a plan takes what it takes."""
+    def seconds(value):
+        return "-" if value is None else f"{value:.0f}"
+
+    phases = ", ".join(f"{p['phase']} {seconds(p['planned_seconds'])} / {seconds(p['seconds'])}" for p in timing["phases"])
+    return f"time (planned / taken, s): {phases}; in all {timing['seconds']:.0f} s of the {timing['budget_seconds']:.0f} s budget"
 
 
 def own_summary_markdown(summary: dict) -> str:

@@ -1,0 +1,97 @@
+"""``fishnb train``'s detector ends within its time: :class:`fishnb.train.finetune.DetectorReserve` on a fake clock.
+
+The trainer is simulated as ultralytics runs it (steps, the epoch's
+validation, a final validation after the stop, then the quality head and the
+export), each costing what the fake machine says, also a machine that gets
+slower while it trains.  No torch needed, no real training.
+"""
+
+import math
+
+import pytest
+
+from fishnb.train.finetune import EXPORT_PASSES, FORWARD_SHARE, QUALITY_PASSES, RESERVE_SLACK, DetectorReserve
+
+VAL_CROPS, CROP, IMGSZ, BATCH, QUALITY_IMAGES = 24, 320, 1024, 16, 24
+
+
+class Clock:
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class Trainer:
+    stop = False
+    epoch = 0
+
+
+def _train(window: float, step: float, validation: float, steps_per_epoch: int, slower_after: float = float("inf"), factor: float = 1.0):
+    """The simulated detector phase; returns (its end, the reserve, the true cost of what followed the stop)."""
+    clock = Clock()
+    start = clock.now
+    reserve = DetectorReserve(start + window, VAL_CROPS, CROP, IMGSZ, QUALITY_IMAGES, BATCH, clock=clock)
+
+    def spend(seconds):
+        clock.now += seconds * (factor if clock.now - start > slower_after else 1.0)
+
+    trainer = Trainer()
+    while not trainer.stop:
+        reserve.on_train_epoch_start(trainer)
+        for _ in range(steps_per_epoch):
+            spend(step)
+            reserve.on_train_batch_end(trainer)
+            if trainer.stop:
+                break
+        reserve.on_train_epoch_end(trainer)
+        spend(validation)
+        reserve.on_fit_epoch_end(trainer)
+        trainer.epoch += 1
+    stopped = clock.now
+    spend(validation)  # ultralytics' final validation of the best checkpoint, which calls on_fit_epoch_end too
+    reserve.on_fit_epoch_end(trainer)
+    pass_seconds = validation / (VAL_CROPS * CROP**2) * IMGSZ**2  # the fake machine prices everything as the model does
+    spend(QUALITY_IMAGES * QUALITY_PASSES * pass_seconds)
+    spend(EXPORT_PASSES * pass_seconds)
+    return clock.now - start, reserve, clock.now - stopped
+
+
+def test_the_detector_ends_within_its_time_and_uses_most_of_it():
+    used, reserve, after = _train(window=600, step=2.0, validation=8.0, steps_per_epoch=15)
+    assert used <= 600
+    assert reserve.stopped_at - 1000 >= 600 - 1.3 * after - 2 * 2.0  # stopped no earlier than the slack and a step ask
+    assert len(reserve.validations) == math.ceil(len(reserve.steps) / 15)  # every epoch's validation, not the final one
+    assert sum(reserve.planned.values()) >= after  # the plan at the stop covered what came
+
+
+def test_a_machine_that_gets_slower_while_training_still_ends_in_time():
+    used, reserve, after = _train(window=900, step=2.0, validation=10.0, steps_per_epoch=40, slower_after=200, factor=2.0)
+    assert used <= 900
+    plain, _, _ = _train(window=900, step=2.0, validation=10.0, steps_per_epoch=40)
+    assert reserve.stopped_at - 1000 < plain - 100  # it stopped earlier: the slower steps priced the validations again
+
+
+def test_before_the_first_validation_a_step_prices_the_reserve():
+    """A window shorter than an epoch: the stop comes before any validation was measured (which costs a fifth more than priced)."""
+    validation = 1.2 * FORWARD_SHARE * 2.0 * VAL_CROPS / BATCH
+    used, reserve, after = _train(window=200, step=2.0, validation=validation, steps_per_epoch=500)
+    assert used <= 200 and 10 < len(reserve.steps) < 500 and len(reserve.validations) == 1  # only the stopped first epoch's
+
+
+def test_the_reserve_follows_what_was_measured():
+    clock = Clock()
+    reserve = DetectorReserve(clock.now + 100, VAL_CROPS, CROP, IMGSZ, QUALITY_IMAGES, BATCH, clock=clock)
+    reserve.steps = [2.0] * 8
+    reserve.validations = [(10.0, 2.0)]
+    parts = reserve.parts()
+    assert parts["validations"] == pytest.approx(20.0)
+    pass_seconds = 10.0 / (VAL_CROPS * CROP**2) * IMGSZ**2
+    assert parts["quality_head"] == pytest.approx(QUALITY_IMAGES * QUALITY_PASSES * pass_seconds)
+    assert parts["export"] == pytest.approx(EXPORT_PASSES * pass_seconds)
+    reserve.steps += [4.0] * 8  # the machine became twice as slow: so did the validations
+    assert reserve.parts()["validations"] == pytest.approx(40.0)
+    assert reserve.seconds() == pytest.approx(RESERVE_SLACK * 2 * (20.0 + QUALITY_IMAGES * QUALITY_PASSES * pass_seconds + EXPORT_PASSES * pass_seconds))
+    reserve.quality_images = 0  # no quality classes: no quality head to wait for
+    assert reserve.parts()["quality_head"] == 0
