@@ -64,13 +64,14 @@ __all__ = ["Budget", "TrainSettings", "split_held_out", "starting_models", "trai
 SCALE = "n"  # the shipped detector's YOLO11 scale; a model trained from scratch gets the same
 KEYPOINT_RESERVE_S = 10.0  # of the keypoint stage's time, kept for its export
 ROUNDS = 6  # validations of the keypoint stage over its time
-HELD_OUT_CROPS = 24  # held-out images whose crops validate the detector's epochs
+HELD_OUT_CROPS = 12  # held-out images whose crops (crops_per_image each) validate the detector's epochs
 # What follows the detector's training, in forward passes of the network over its inference input (imgsz x imgsz),
-# priced at the cost per input pixel of a forward pass that the run measures on its validations.  Measured on
-# murky images (README, Your own fish): a graded image costs 1.5 passes (its cached features, ultralytics' anchor
-# assignment, its share of the head's epochs), the export 25 (tracing, onnxslim, checks).
+# priced at the cost per input pixel of a forward pass that the run measures on its validations.  Measured with the
+# defaults on 2448 x 2048 murky images (one thread; a validation of 96 crops of 320 px took 8.1 s, 0.86 s a pass):
+# 8 graded images took 10.9 s (1.6 passes each: their cached features, ultralytics' anchor assignment, the head's
+# epochs, loading the model), the export 8.9 s (10 passes: tracing, onnxslim, checks).
 QUALITY_PASSES = 1.5
-EXPORT_PASSES = 25.0
+EXPORT_PASSES = 10.0
 FORWARD_SHARE = 0.5  # a training step's share that is the forward pass, until a validation is measured (backbone frozen: 1/2, else 1/3)
 RESERVE_SLACK = 1.25  # the estimate times this: a shared machine's speed changes within a run
 STEPS_AVERAGED = 8  # the last training steps whose mean is the next step's time
