@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from fishnb.train.finetune import EXPORT_PASSES, FORWARD_SHARE, QUALITY_PASSES, RESERVE_SLACK, DetectorReserve
+from fishnb.train.finetune import EXPORT_COST, QUALITY_COST, RESERVE_SLACK, VALIDATION_COST, DetectorReserve
 
 VAL_CROPS, CROP, IMGSZ, BATCH, QUALITY_IMAGES = 24, 320, 1024, 16, 24
 
@@ -28,8 +28,11 @@ class Trainer:
     epoch = 0
 
 
-def _train(window: float, step: float, validation: float, steps_per_epoch: int, slower_after: float = float("inf"), factor: float = 1.0):
-    """The simulated detector phase; returns (its end, the reserve, the true cost of what followed the stop)."""
+def _train(window: float, step: float, validation: float, steps_per_epoch: int, slower_after: float = float("inf"), factor: float = 1.0,
+           dearer: float = 1.0):
+    """The simulated detector phase; returns (its end, the reserve, the true cost of what followed the stop).
+
+    The quality head and the export cost ``dearer`` times what :class:`DetectorReserve` prices them at."""
     clock = Clock()
     start = clock.now
     reserve = DetectorReserve(start + window, VAL_CROPS, CROP, IMGSZ, QUALITY_IMAGES, BATCH, clock=clock)
@@ -52,14 +55,14 @@ def _train(window: float, step: float, validation: float, steps_per_epoch: int, 
     stopped = clock.now
     spend(validation)  # ultralytics' final validation of the best checkpoint, which calls on_fit_epoch_end too
     reserve.on_fit_epoch_end(trainer)
-    pass_seconds = validation / (VAL_CROPS * CROP**2) * IMGSZ**2  # the fake machine prices everything as the model does
-    spend(QUALITY_IMAGES * QUALITY_PASSES * pass_seconds)
-    spend(EXPORT_PASSES * pass_seconds)
+    step_at_imgsz = step / (BATCH * CROP**2) * IMGSZ**2
+    spend(dearer * QUALITY_IMAGES * QUALITY_COST * step_at_imgsz)
+    spend(dearer * EXPORT_COST * step_at_imgsz)
     return clock.now - start, reserve, clock.now - stopped
 
 
 def test_the_detector_ends_within_its_time_and_uses_most_of_it():
-    used, reserve, after = _train(window=600, step=2.0, validation=8.0, steps_per_epoch=15)
+    used, reserve, after = _train(window=600, step=2.0, validation=8.0, steps_per_epoch=15, dearer=1.2)
     assert used <= 600
     assert reserve.stopped_at - 1000 >= 600 - 1.3 * after - 2 * 2.0  # stopped no earlier than the slack and a step ask
     assert len(reserve.validations) == math.ceil(len(reserve.steps) / 15)  # every epoch's validation, not the final one
@@ -75,7 +78,7 @@ def test_a_machine_that_gets_slower_while_training_still_ends_in_time():
 
 def test_before_the_first_validation_a_step_prices_the_reserve():
     """A window shorter than an epoch: the stop comes before any validation was measured (which costs a fifth more than priced)."""
-    validation = 1.2 * FORWARD_SHARE * 2.0 * VAL_CROPS / BATCH
+    validation = 1.2 * VALIDATION_COST * 2.0 * VAL_CROPS / BATCH
     used, reserve, after = _train(window=200, step=2.0, validation=validation, steps_per_epoch=500)
     assert used <= 200 and 10 < len(reserve.steps) < 500 and len(reserve.validations) == 1  # only the stopped first epoch's
 
@@ -87,11 +90,13 @@ def test_the_reserve_follows_what_was_measured():
     reserve.validations = [(10.0, 2.0)]
     parts = reserve.parts()
     assert parts["validations"] == pytest.approx(20.0)
-    pass_seconds = 10.0 / (VAL_CROPS * CROP**2) * IMGSZ**2
-    assert parts["quality_head"] == pytest.approx(QUALITY_IMAGES * QUALITY_PASSES * pass_seconds)
-    assert parts["export"] == pytest.approx(EXPORT_PASSES * pass_seconds)
-    reserve.steps += [4.0] * 8  # the machine became twice as slow: so did the validations
+    step_at_imgsz = 2.0 / (BATCH * CROP**2) * IMGSZ**2  # 1.28 s: a step's seconds per pixel, times the inference size
+    assert parts["quality_head"] == pytest.approx(QUALITY_IMAGES * QUALITY_COST * step_at_imgsz)
+    assert parts["export"] == pytest.approx(EXPORT_COST * step_at_imgsz)
+    reserve.steps += [4.0] * 8  # the machine became twice as slow: so did everything
     assert reserve.parts()["validations"] == pytest.approx(40.0)
-    assert reserve.seconds() == pytest.approx(RESERVE_SLACK * 2 * (20.0 + QUALITY_IMAGES * QUALITY_PASSES * pass_seconds + EXPORT_PASSES * pass_seconds))
+    assert reserve.seconds() == pytest.approx(RESERVE_SLACK * 2 * (20.0 + QUALITY_IMAGES * QUALITY_COST * step_at_imgsz + EXPORT_COST * step_at_imgsz))
+    reserve.validations = []
+    assert reserve.parts()["validations"] == pytest.approx(2 * VALIDATION_COST * 4.0 * VAL_CROPS / BATCH)  # before the first: priced by the steps
     reserve.quality_images = 0  # no quality classes: no quality head to wait for
     assert reserve.parts()["quality_head"] == 0

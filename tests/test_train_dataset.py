@@ -99,6 +99,21 @@ def test_prepare_crops_writes_an_ultralytics_dataset(tmp_path, rng):
             assert len(values) == 20 and all(0 <= v <= 1 for v in values[1:5])
 
 
+def test_crops_around_fish_hold_a_fish_where_random_ones_may_not(tmp_path, rng):
+    """One small fish in a large image: every window around it holds it; random windows mostly miss it."""
+    fish = _item([[1500, 1000, 1560, 1030]], [[[1502, 1015], [1510, 1013], [1530, 1005], [1530, 1025], [1558, 1015]]], size=(2000, 1600))
+    image = tmp_path / "big.png"
+    cv2.imwrite(str(image), np.full((1600, 2000, 3), 80, np.uint8))
+    fish = LabelledImage(image, fish.size, fish.boxes_px, fish.keypoints_px, fish.visibility, fish.quality)
+    counts = {}
+    for around in (True, False):
+        prepare_crops([fish], tmp_path / f"crops{around}", input_size=1000, crop_size=100, crops_per_image=20, val=[fish], around_fish=around)
+        labels = sorted((tmp_path / f"crops{around}" / "labels" / "train").glob("*.txt"))
+        counts[around] = sum(bool(label.read_text().strip()) for label in labels)
+        assert len(labels) == 20
+    assert counts[True] == 20 and counts[False] < 10  # the fish (30 x 15 px at the scale) lies in 1 % of the scaled image
+
+
 @pytest.mark.skipif(not (SAMPLE / "images").is_dir(), reason="no sample dataset")
 def test_sample_dataset_is_readable():
     items = read_dataset(SAMPLE)

@@ -65,14 +65,16 @@ SCALE = "n"  # the shipped detector's YOLO11 scale; a model trained from scratch
 KEYPOINT_RESERVE_S = 10.0  # of the keypoint stage's time, kept for its export
 ROUNDS = 6  # validations of the keypoint stage over its time
 HELD_OUT_CROPS = 12  # held-out images whose crops (crops_per_image each) validate the detector's epochs
-# What follows the detector's training, in forward passes of the network over its inference input (imgsz x imgsz),
-# priced at the cost per input pixel of a forward pass that the run measures on its validations.  Measured with the
-# defaults on 2448 x 2048 murky images (one thread; a validation of 96 crops of 320 px took 8.1 s, 0.86 s a pass):
-# 8 graded images took 10.9 s (1.6 passes each: their cached features, ultralytics' anchor assignment, the head's
-# epochs, loading the model), the export 8.9 s (10 passes: tracing, onnxslim, checks).
-QUALITY_PASSES = 1.5
-EXPORT_PASSES = 10.0
-FORWARD_SHARE = 0.5  # a training step's share that is the forward pass, until a validation is measured (backbone frozen: 1/2, else 1/3)
+# What follows the detector's training, priced in what the run measures: the seconds of a training step per input
+# pixel, times the imgsz x imgsz pixels of the inference input (a "step at imgsz").  Measured with the defaults on
+# 2448 x 2048 murky images (README, Your own fish; one thread, load 5): a step of 16 crops of 320 px 3.7 s, so 2.4 s a
+# step at 1024; the quality head on 24 graded images 40.7 s (0.71 a graded image: its cached features, ultralytics'
+# anchor assignment, the head's epochs, loading the model), the export 8.5 s (3.6: tracing, onnxslim, checks), and a
+# validation of 48 crops 10.9 s (a validation crop costs what a training crop costs: the validator's matching and
+# metrics make up for the backward pass it does not do).
+QUALITY_COST = 0.75
+EXPORT_COST = 4.0
+VALIDATION_COST = 1.0  # per crop, in training steps per crop, until a validation is measured
 RESERVE_SLACK = 1.25  # the estimate times this: a shared machine's speed changes within a run
 STEPS_AVERAGED = 8  # the last training steps whose mean is the next step's time
 
@@ -135,13 +137,14 @@ class DetectorReserve:
     """When the detector's training must stop so that what follows it ends within its time, from what this run measured.
 
     After the step that stops it, ultralytics validates the last epoch and then the best checkpoint again (each a
-    forward pass over the held-out crops); then come the quality head (a forward pass over each graded image at the
+    pass over the held-out crops); then come the quality head (a forward pass over each graded image at the
     inference size, then epochs of the head alone) and the ONNX export.  The run measures each training step and
-    each validation (from an epoch's end to its saved checkpoint); a validation now costs the last one scaled by
-    how much slower or faster the steps have become since (a shared machine's load changes), before the first
-    one :data:`FORWARD_SHARE` of a training step per crop.  The cost of a forward pass per input pixel follows,
-    and the quality head and export are priced in it (:data:`QUALITY_PASSES`, :data:`EXPORT_PASSES`).  Training stops at
-    the first step after which one more step and the reserve (times :data:`RESERVE_SLACK`) would pass ``end``.
+    each validation (from an epoch's end to its saved checkpoint).  A validation now costs the last one scaled by
+    how much slower or faster the steps have become since (a shared machine's load changes), before the first one
+    :data:`VALIDATION_COST` training steps per crop; the quality head and the export are priced in the seconds of a
+    training step per pixel (:data:`QUALITY_COST` per graded image, :data:`EXPORT_COST`, at the inference size).
+    Training stops at the first step after which one more step and the reserve (times :data:`RESERVE_SLACK`)
+    would pass ``end``.
     ``clock`` is the wall clock (a test gives a fake one); the methods ``on_*`` are ultralytics trainer callbacks.
     """
 
@@ -159,13 +162,14 @@ class DetectorReserve:
 
     def parts(self) -> dict:
         """The reserve's parts in seconds (needs a measured step)."""
+        step = self.step_seconds()
         if self.validations:
-            seconds, step = self.validations[-1]
-            validation = seconds * self.step_seconds() / step
+            seconds, step_then = self.validations[-1]
+            validation = seconds * step / step_then
         else:
-            validation = FORWARD_SHARE * self.step_seconds() * self.val_crops / self.batch
-        pass_seconds = validation / (self.val_crops * self.crop**2) * self.imgsz**2
-        return {"validations": 2 * validation, "quality_head": self.quality_images * QUALITY_PASSES * pass_seconds, "export": EXPORT_PASSES * pass_seconds}
+            validation = VALIDATION_COST * step * self.val_crops / self.batch
+        step_at_imgsz = step / (self.batch * self.crop**2) * self.imgsz**2
+        return {"validations": 2 * validation, "quality_head": self.quality_images * QUALITY_COST * step_at_imgsz, "export": EXPORT_COST * step_at_imgsz}
 
     def seconds(self) -> float:
         return RESERVE_SLACK * sum(self.parts().values())
