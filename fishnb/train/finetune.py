@@ -66,14 +66,15 @@ KEYPOINT_RESERVE_S = 10.0  # of the keypoint stage's time, kept for its export
 ROUNDS = 6  # validations of the keypoint stage over its time
 HELD_OUT_CROPS = 12  # held-out images whose crops (crops_per_image each) validate the detector's epochs
 # What follows the detector's training, priced in what the run measures: the seconds of a training step per input
-# pixel, times the imgsz x imgsz pixels of the inference input (a "step at imgsz").  Measured with the defaults on
-# 2448 x 2048 murky images (README, Your own fish; one thread, load 5): a step of 16 crops of 320 px 3.7 s, so 2.4 s a
-# step at 1024; the quality head on 24 graded images 40.7 s (0.71 a graded image: its cached features, ultralytics'
-# anchor assignment, the head's epochs, loading the model), the export 8.5 s (3.6: tracing, onnxslim, checks), and a
-# validation of 48 crops 10.9 s (a validation crop costs what a training crop costs: the validator's matching and
-# metrics make up for the backward pass it does not do).
-QUALITY_COST = 0.75
-EXPORT_COST = 4.0
+# pixel, times the imgsz x imgsz pixels of the inference input (a "step at imgsz").  Measured in two runs with the
+# defaults on 2448 x 2048 murky images (README, Your own fish; one thread, load average 4-6): steps of 16 crops of
+# 320 px took 3.7 and 2.5 s (2.4 and 1.6 s at 1024); the quality head on 24 graded images 40.7 and 39.8 s (0.71 and
+# 1.04 a graded image: cached features, ultralytics' anchor assignment, the head's epochs, loading the model, parts
+# that do not all follow the step's speed), the export 8.5 and 10.2 s (3.6 and 6.4: tracing, onnxslim, checks), and
+# a validation of 48 crops 10.9 and 7.6 s (a validation crop costs what a training crop costs: the validator's
+# matching and metrics make up for the backward pass it does not do).
+QUALITY_COST = 1.0
+EXPORT_COST = 6.0
 VALIDATION_COST = 1.0  # per crop, in training steps per crop, until a validation is measured
 RESERVE_SLACK = 1.25  # the estimate times this: a shared machine's speed changes within a run
 STEPS_AVERAGED = 8  # the last training steps whose mean is the next step's time
@@ -344,7 +345,7 @@ def _detector(crops: Path, train_images, work: Path, settings: TrainSettings, in
     done = time.monotonic()
     stopped = reserve.stopped_at or validated  # ultralytics' own stop (its time, or the epochs) validates after it
     planned = reserve.planned or {key: None for key in ("validations", "quality_head", "export")}
-    training = None if reserve.planned is None else reserve.end - sum(reserve.planned.values()) - trained  # what the reserve left it
+    training = None if reserve.planned is None else max(reserve.end - sum(reserve.planned.values()) - trained, 0.0)  # what the reserve left it
     phases = [_phase("detector, starting weights", None, trained - start), _phase("detector, training", training, stopped - trained),
               _phase("detector, last validations", planned["validations"], validated - stopped),
               _phase("detector, quality head", planned["quality_head"], exported - validated), _phase("detector, export", planned["export"], done - exported)]
