@@ -25,15 +25,19 @@ The loop:
 Annotations are recognised by content: a COCO keypoints JSON, a YOLO-pose folder
 (dataset.yaml, images/, labels/), a DeepLabCut CollectedData CSV or a fishnb dataset
 folder. Keypoints a file lacks are missing, not zero; a quality class per fish
-(COCO attribute "quality": low, medium, high; YOLO: fishnb's .quality sidecars) is
-optional: without it the quality stage is skipped. Images of any size, grey or colour,
-and images without fish are fine.
+(COCO attribute "quality": low, medium, high; YOLO: fishnb's .quality sidecars; COCO
+and DeepLabCut: a CSV NAME.quality.csv beside the file or --quality, columns image,
+fish, quality) is optional: without it the quality stage is skipped. Images of any
+size, grey or colour, and images without fish are fine.
 
 --minutes is the wall-clock budget of the training (the held-out evaluation comes on
-top): a share for the detector, the rest for the keypoint stage; each keeps its best
-checkpoint on held-out images (--val, or a share of the image files). The summary
-gives the held-out box recall, the median keypoint error per keypoint, the head-tail
-order and the learning curves; its last line names the model folder, which
+top): a share for the detector (its backbone kept, trained on small crops around your
+fish, stopped when its last validations, quality head and export, priced from the
+steps and validations the run measured, would no longer fit), the rest for the
+keypoint stage; each keeps its best checkpoint on held-out images (--val, or a share
+of the image files). The summary gives the held-out box recall, the median keypoint
+error per keypoint, the head-tail order, the learning curves and the seconds each
+phase was planned and took; its last line names the model folder, which
 fishnb detect --model, fishnb measure --model and the notebooks accept.
 Needs the training extra: pip install -r fishnb/train/requirements.txt"""
 PARSER = dict(help="fine-tune the detector and keypoint stage on your own annotations (training extra)",
@@ -46,7 +50,11 @@ SETTINGS = {
                  metavar="shipped|scratch|MODEL"),
     "detector_share": Flag("share of the budget for the detector (default %(default)s)", number(0, 1, low_open=True)),
     "imgsz": Flag("detector input size, as at inference (default %(default)s)", number(64, 4096, integer=True)),
-    "crop": Flag("detector training crops cut at that scale (default %(default)s)", number(64, 4096, integer=True)),
+    "crop": Flag("detector training crops of this size, cut around labelled fish at the --imgsz scale (default %(default)s)",
+                 number(64, 4096, integer=True)),
+    "crops_per_image": Flag("detector training crops per image (default %(default)s)", number(1, 64, integer=True)),
+    "freeze": Flag("fine-tuning keeps the detector's first FREEZE layers as they are (10: its backbone but the last block; "
+                   "0: all train; default %(default)s)", number(0, 23, integer=True)),
     "batch": Flag("detector batch (default %(default)s)", number(1, 256, integer=True)),
     "kp_batch": Flag("keypoint-stage batch (default %(default)s)", number(1, 1024, integer=True)),
     "seed": Flag("held-out split and training seed (default %(default)s)", SEED),
@@ -74,6 +82,9 @@ def add_arguments(p) -> None:
     p.add_argument("--images", type=Path, metavar="DIR", help="folder that holds the images a COCO or DeepLabCut file names (default: found beside it)")
     p.add_argument("--keypoint-map", type=_keypoint_map, default={}, metavar="FISHNB=THEIRS,...",
                    help="keypoints named otherwise in your files, e.g. dorsal_fin=backfin,caudal_fin=tail")
+    p.add_argument("--quality", type=Path, metavar="CSV",
+                   help="quality sidecar (columns image, fish, quality) of the one COCO or DeepLabCut ANNOTATIONS file "
+                        "(default: NAME.quality.csv beside each file, where there is one)")
     add_fields(p, TrainSettings, SETTINGS)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -92,9 +103,12 @@ def run(args, timer) -> int:
     from fishnb.train.summary import own_summary_lines
 
     starting_models(args.init)  # a wrong --init is refused before any work
+    if args.quality is not None and len(args.annotations) > 1:
+        raise FishnbInputError(f"--quality {args.quality}: one sidecar is for one ANNOTATIONS file; with {len(args.annotations)}, "
+                               "put each file's beside it as NAME.quality.csv")
     with claim(args, args.out, folder=True):
         with timer.stage("import"):
-            train = [read_annotations(path, args.keypoint_map, args.images) for path in args.annotations]
+            train = [read_annotations(path, args.keypoint_map, args.images, args.quality) for path in args.annotations]
             val = [read_annotations(path, args.keypoint_map, args.images) for path in args.val or []]
         for annotations in train + val:
             print(annotations.describe())
