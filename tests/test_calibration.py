@@ -153,6 +153,25 @@ def test_block_jacobian_matches_plain_autodiff(small_rig):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("free_intrinsics", [False, True])
+def test_shared_parameters_flatten_in_the_order_of_their_names(free_intrinsics):
+    options = refractive.Options(free_intrinsics=free_intrinsics)
+    names = options.shared_names()
+    flat = np.arange(len(names), dtype=float)
+    shared = refractive.Shared.unflatten(options, flat)
+    assert float(shared.distance) == names.index("distance")
+    np.testing.assert_array_equal(np.asarray(shared.normal), [names.index("normal_a"), names.index("normal_b")])
+    np.testing.assert_array_equal(np.asarray(shared.right_translation), [names.index(f"t{axis}_right") for axis in "xyz"])
+    if free_intrinsics:
+        assert float(shared.intrinsics[1, 0]) == names.index("fx_right") and float(shared.intrinsics[0, 8]) == names.index("k3_left")
+    else:
+        assert shared.intrinsics is None
+    np.testing.assert_array_equal(np.asarray(shared.flat()), flat)
+    for block, where in zip(shared, refractive.Shared.slices(options)):
+        if block is not None:
+            np.testing.assert_array_equal(flat[where], np.ravel(block))
+
+
 @pytest.fixture(scope="module")
 def exact_problem(small_rig):
     rng = np.random.default_rng(9)
@@ -168,17 +187,16 @@ def test_refractive_fit_recovers_truth(small_rig, exact_problem, guess_factor):
     true_distance = float(small_rig.port.distance)
     guess = None if guess_factor is None else guess_factor * true_distance
     fit = calibrate_water(small_rig.in_air(), BOARD, uv, seen, float(small_rig.port.thickness), distance_guess_mm=guess)
-    report = fit.report
-    assert report["status"] == "converged"
-    u = report["uncertainty"]
+    assert fit.status == "converged"
+    u = fit.uncertainty.total
     distance_error = abs(float(fit.rig.port.distance) - true_distance)
     normal_error = angle_deg(fit.rig.port.normal, small_rig.port.normal)
-    assert distance_error < 4 * u["distance_std_mm"] + 0.02, (distance_error, u["distance_std_mm"])
-    assert normal_error < 4 * u["normal_std_deg"] + 0.005, (normal_error, u["normal_std_deg"])
+    assert distance_error < 4 * u.distance_std_mm + 0.02, (distance_error, u.distance_std_mm)
+    assert normal_error < 4 * u.normal_std_deg + 0.005, (normal_error, u.normal_std_deg)
     assert distance_error < 0.5 and normal_error < 0.1
     np.testing.assert_allclose(np.asarray(fit.rig.right.t_cam_world), np.asarray(small_rig.right.t_cam_world), atol=0.5)
-    assert 0.07 < report["sigma_px"] < 0.13  # the noise put in, estimated from the residuals
-    assert report["rms_px"]["before_refinement"] > report["rms_px"]["left"]
+    assert 0.07 < fit.sigma_px < 0.13  # the noise put in, estimated from the residuals
+    assert fit.rms_px.before_refinement > fit.rms_px.left
 
 
 @pytest.mark.slow
@@ -191,7 +209,7 @@ def test_covariance_predicts_the_scatter(small_rig, exact_problem):
         uv, seen = exact_corners(small_rig, BOARD, poses, 0.2, rng)
         fit = calibrate_water(small_rig.in_air(), BOARD, uv, seen, float(small_rig.port.thickness), distance_guess_mm=float(small_rig.port.distance))
         distances.append(float(fit.rig.port.distance))
-        predicted.append(fit.report["uncertainty"]["distance_std_mm"])
+        predicted.append(fit.uncertainty.total.distance_std_mm)
     ratio = np.std(distances, ddof=1) / np.mean(predicted)
     # 8 draws: the sample std is within a factor 2 of the truth with > 99 % probability.
     assert 0.45 < ratio < 2.0, ratio
@@ -231,12 +249,12 @@ def test_joint_covariance_counts_the_in_air_intrinsics(small_rig, exact_problem)
         intrinsics, _ = covariance.intrinsics_covariance(air, BOARD.object_points())
         uv, seen = exact_corners(small_rig, BOARD, water_poses, 0.15, rng)
         fit = calibrate_water(air.rig, BOARD, uv, seen, float(small_rig.port.thickness), distance_guess_mm=true_distance, intrinsics_covariance=intrinsics)
-        u = fit.report["uncertainty"]
+        u = fit.uncertainty
         errors.append(float(fit.rig.port.distance) - true_distance)
-        predicted.append(u["distance_std_mm"])
-        water_only.append(u["sources"]["water_corners"]["distance_std_mm"])
-        assert u["intrinsics_counted"] and fit.covariance.shape == (27, 27)
-        assert u["distance_std_mm"] ** 2 == pytest.approx(water_only[-1] ** 2 + u["sources"]["in_air_intrinsics"]["distance_std_mm"] ** 2, rel=1e-9)
+        predicted.append(u.total.distance_std_mm)
+        water_only.append(u.water_corners.distance_std_mm)
+        assert u.intrinsics_counted and fit.covariance.shape == (27, 27)
+        assert u.total.distance_std_mm ** 2 == pytest.approx(water_only[-1] ** 2 + u.in_air_intrinsics.distance_std_mm ** 2, rel=1e-9)
     rms = lambda values: float(np.sqrt(np.mean(np.square(values))))
     # 8 draws: the RMS is within a factor 2 of the truth with > 99 % probability.
     assert 0.5 < rms(errors) / rms(predicted) < 2.0, (errors, predicted)
@@ -267,12 +285,12 @@ def test_free_intrinsics_fit_converges(small_rig, exact_problem):
     air = type(air)(type(air.left)(jnp.asarray(K), air.left.dist, air.left.R_cam_world, air.left.t_cam_world, air.left.size, air.left.n_dist), air.right, None, None)
     options = refractive.Options(free_intrinsics=True)
     fit = calibrate_water(air, BOARD, uv, seen, float(small_rig.port.thickness), distance_guess_mm=float(small_rig.port.distance), options=options)
-    assert fit.report["status"] == "converged"
-    assert len(fit.report["uncertainty"]["names"]) == 27
+    assert fit.status == "converged"
+    assert len(fit.uncertainty.names) == 27
     fx = float(fit.rig.left.K[0, 0])
     assert abs(fx - float(small_rig.left.K[0, 0])) < abs(K[0, 0] - float(small_rig.left.K[0, 0]))
-    assert fit.report["rms_px"]["left"] < 0.15
-    assert "intrinsics re-fitted under water" in summary(fit.report)
+    assert fit.rms_px.left < 0.15
+    assert "intrinsics re-fitted under water" in summary(fit.as_dict())
 
 
 def test_single_depth_is_flagged(small_rig):
@@ -280,7 +298,7 @@ def test_single_depth_is_flagged(small_rig):
     poses = random_board_poses(small_rig, BOARD, rng, N_VIEWS, True, (300.0, 310.0), max_tilt_deg=5.0)
     uv, seen = exact_corners(small_rig, BOARD, poses, 0.1, rng)
     fit = calibrate_water(small_rig.in_air(), BOARD, uv, seen, float(small_rig.port.thickness), distance_guess_mm=float(small_rig.port.distance))
-    assert any("same depth" in w for w in fit.report["warnings"])
+    assert any("same depth" in w for w in fit.warnings)
 
 
 # ---------------------------------------------------------------- whole folder and CLI

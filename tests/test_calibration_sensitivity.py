@@ -1,10 +1,14 @@
 """Calibration sensitivity: length uncertainty and bias against physics and Monte Carlo."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from fishnb.calibration import sensitivity
-from fishnb.synth.rig import paper_rig, random_rig
+from fishnb.calibration.covariance import point_at, rig_model, rig_parameters
+from fishnb.synth.rig import paper_rig
+from tests.geometry_cases import rig_of_family
 
 
 @pytest.fixture(scope="module")
@@ -36,9 +40,38 @@ def test_water_index_scales_depth_not_width(rig):
     assert abs(side_on[0]) < 0.1 * expected
 
 
+def test_a_right_camera_with_its_own_port_keeps_it():
+    """A rig whose right camera looks through another pane (another distance and thickness): the propagation
+    triangulates through both panes, the errors move both, and drawn rigs keep both."""
+    rig = rig_of_family("own_right_port", 4)
+    assert float(rig.port_right.thickness) != float(rig.port_left.thickness)
+    ends, seen = sensitivity.fish_grid(rig, [150.0, 300.0], [-0.2, 0.0, 0.2], 60.0)
+    assert seen.any()
+    uv_left, uv_right, _, _ = rig.project(ends[seen])
+    model, theta = rig_model(rig), jnp.asarray(rig_parameters(rig))
+    points, valid = jax.vmap(lambda left, right: point_at(model, theta, left, right))(np.reshape(uv_left, (-1, 2)), np.reshape(uv_right, (-1, 2)))
+    assert np.asarray(valid).all()
+    np.testing.assert_allclose(np.asarray(points), ends[seen].reshape(-1, 3), atol=1e-6)
+    np.testing.assert_allclose(np.nan_to_num(sensitivity.bias_map(rig, [150.0, 300.0], [-0.2, 0.0, 0.2], 60.0)["bias_mm"]), 0.0, atol=1e-6)
+    moved = sensitivity.perturbed_rig(rig, distance_error_mm=1.5, normal_error_deg=0.5)
+    for side in ("port_left", "port_right"):
+        before, after = getattr(rig, side), getattr(moved, side)
+        assert float(after.distance - before.distance) == pytest.approx(1.5)
+        assert float(after.thickness) == float(before.thickness)
+        assert np.degrees(np.arccos(np.clip(float(after.normal @ before.normal), -1, 1))) == pytest.approx(0.5, rel=1e-6)
+    covariance = np.zeros((27, 27))
+    covariance[2, 2] = 1.0  # the glass distance alone
+    for drawn in sensitivity.sample_rigs(rig, covariance, 3, np.random.default_rng(5)):
+        shift = float(drawn.port_left.distance - rig.port_left.distance)
+        assert shift != 0.0
+        assert float(drawn.port_right.distance - rig.port_right.distance) == pytest.approx(shift, abs=1e-9)
+        assert float(drawn.port_right.thickness) == float(rig.port_right.thickness)
+
+
 @pytest.mark.slow
-def test_standard_error_matches_monte_carlo():
-    rig = random_rig(np.random.default_rng(3))
+@pytest.mark.parametrize("family", ["paper", "own_right_port"])
+def test_standard_error_matches_monte_carlo(family):
+    rig = rig_of_family(family, 3)
     std = np.array([np.radians(0.05)] * 2 + [0.3] + [np.radians(0.01)] * 3 + [0.2] * 3)
     covariance = np.diag(std**2)
     ends, seen = sensitivity.fish_grid(rig, [150.0, 400.0], [0.0, 0.2], 60.0, direction=(1.0, 0.0, 0.5))

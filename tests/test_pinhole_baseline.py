@@ -10,7 +10,9 @@ from tests.geometry_cases import rig_from_seed
 def test_underwater_pinhole_beats_the_in_air_model_but_is_not_exact():
     rig = rig_from_seed(4)
     camera, port = rig.view("left")
-    fitted = fit_underwater_pinhole(camera, port)
+    fit = fit_underwater_pinhole(camera, port)
+    assert fit.converged and 0 < int(fit.steps) < 200
+    fitted = fit.camera
     p_world, uv, valid = working_volume_points(camera, port)
     p_world, uv = p_world[valid], uv[valid]
     error_fitted = np.linalg.norm(np.asarray(project_in_air(fitted, p_world)[0]) - np.asarray(uv), axis=-1)
@@ -27,7 +29,7 @@ def test_lengths_with_pinhole_baselines_are_biased():
     points, lengths = random_fish_in_view(rig, np.random.default_rng(0), 30)
     uv_left, uv_right, _, _ = rig.project(points)
     underwater = StereoRig(
-        fit_underwater_pinhole(rig.left, rig.port_left), fit_underwater_pinhole(rig.right, rig.port_right), None, None
+        fit_underwater_pinhole(rig.left, rig.port_left).camera, fit_underwater_pinhole(rig.right, rig.port_right).camera, None, None
     )
     errors = {}
     for name, model in (("exact", rig), ("in_air", rig.in_air()), ("underwater", underwater)):

@@ -104,8 +104,8 @@ def test_rig_covariance_z_scores_are_standard_normal():
     points = np.asarray(rig.triangulate(uv_left.reshape(-1, 2), uv_right.reshape(-1, 2)).p_world).reshape(-1, 5, 3)
     z = []
     for fish in range(len(lengths)):  # each fish seen through its own draw of the rig
-        left, port, right, _ = views_at(model, jnp.asarray(rng.multivariate_normal(theta, covariance)))
-        true_rig = StereoRig(left, right, port, port)
+        left, port_left, right, port_right = views_at(model, jnp.asarray(rng.multivariate_normal(theta, covariance)))
+        true_rig = StereoRig(left, right, port_left, port_right)
         seen_left, seen_right, _, _ = (np.asarray(a)[None] for a in true_rig.project(points[fish]))
         spread = fish_uncertainty(rig, seen_left, seen_right, np.zeros((1, 5)), np.zeros((1, 5)))
         z.append((lengths_of(rig, seen_left, seen_right)[0] - lengths[fish]) / spread.length.sd_mm[0])

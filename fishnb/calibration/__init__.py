@@ -11,11 +11,11 @@ summaries and warnings), ``session`` (a whole folder), ``sensitivity``
 from fishnb.calibration import covariance, sensitivity
 from fishnb.calibration.board import Board
 from fishnb.calibration.corners import read_grey
-from fishnb.calibration.pinhole import calibrate_in_air
+from fishnb.calibration.pinhole import InAirCalibration, calibrate_in_air
 from fishnb.calibration.refractive import Options
-from fishnb.calibration.session import calibrate_folder, calibrate_water, detect_folder, stack_corners
+from fishnb.calibration.session import FolderCalibration, WaterCalibration, calibrate_folder, calibrate_water, detect_folder, stack_corners
 
 __all__ = [
-    "Board", "Options", "calibrate_folder", "calibrate_in_air", "calibrate_water", "covariance", "detect_folder", "read_grey", "sensitivity",
+    "Board", "FolderCalibration", "InAirCalibration", "Options", "WaterCalibration", "calibrate_folder", "calibrate_in_air", "calibrate_water", "covariance", "detect_folder", "read_grey", "sensitivity",
     "stack_corners",
 ]

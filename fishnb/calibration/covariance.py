@@ -34,26 +34,44 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
+from jaxtyping import Float
 
 from fishnb.calibration import refractive
 from fishnb.geometry.camera import Camera
-from fishnb.geometry.port import project
-from fishnb.geometry.rotation import rotvec_to_matrix
+from fishnb.geometry.port import FlatPort, project
+from fishnb.geometry.rotation import perturb_unit, rotvec_to_matrix
 from fishnb.geometry.triangulate import triangulate
 
 FULL = refractive.Options(free_intrinsics=True)
 PARAMETER_NAMES = FULL.shared_names()
-N_SHARED = len(refractive.SHARED_NAMES)
+BLOCKS = refractive.Shared.slices(FULL)  # where each parameter block lies in θ
+N_SHARED = BLOCKS.intrinsics.start  # the glass and the stereo pose; the intrinsics follow
 N_INTRINSICS = len(refractive.INTRINSIC_NAMES)
 
 
 # ---------------------------------------------------------------- the rig's parameters
 
 
-def rig_model(rig) -> refractive.Model:
-    """The refractive model of a rig, with the normal's chart centred on its normal (so ``δ = 0`` is the rig)."""
+class RigModel(eqx.Module):
+    """A rig as a function of ``θ``: the refractive model (chart centred on the left port's normal) and the right
+    camera's port at ``θ``'s nominal values (the left one, unless that camera has a port of its own).
+
+    ``θ`` has one glass: a right port of its own moves with it, turned by the
+    same ``δ`` and shifted by the same change of distance (one tank wall,
+    measured separately for each camera).
+    """
+
+    model: refractive.Model
+    right_port: FlatPort
+    distance: Float[ArrayLike, ""]  # of the left port, at which the right port is ``right_port``
+
+
+def rig_model(rig) -> RigModel:
+    """The :class:`RigModel` of a rig, with the normal's chart centred on its normal (so ``δ = 0`` is the rig)."""
     port = rig.port
-    return refractive.Model(rig.left, rig.right, port.normal, port.thickness, port.n_air, port.n_glass, port.n_water, jnp.zeros((1, 3)))
+    model = refractive.Model(rig.left, rig.right, port.normal, port.thickness, port.n_air, port.n_glass, port.n_water, jnp.zeros((1, 3)))
+    return RigModel(model, port if rig.port_right is None else rig.port_right, port.distance)
 
 
 def rig_parameters(rig) -> np.ndarray:
@@ -61,13 +79,16 @@ def rig_parameters(rig) -> np.ndarray:
     return refractive.pack(FULL, rig.left, rig.right, float(rig.port.distance))
 
 
-def views_at(model: refractive.Model, theta) -> tuple:
+def views_at(rig_model: RigModel, theta) -> tuple:
     """``(left, port, right, port)`` of the rig with parameters ``θ`` (the argument order of :func:`fishnb.geometry.triangulate`)."""
-    left, right, port = refractive.unpack(FULL, model, theta)
-    return left, port, right, port
+    left, right, port = refractive.unpack(FULL, rig_model.model, theta)
+    own, p = rig_model.right_port, refractive.Shared.unflatten(FULL, theta)
+    offset = own.distance - rig_model.distance  # 0 for a shared port, which the right camera then sees exactly as the left
+    right_port = FlatPort(perturb_unit(own.normal, p.normal), p.distance + offset, own.thickness, own.n_air, own.n_glass, own.n_water)
+    return left, port, right, right_port
 
 
-def point_at(model: refractive.Model, theta, uv_left, uv_right) -> tuple:
+def point_at(model: RigModel, theta, uv_left, uv_right) -> tuple:
     """The triangulated point ``(3,)`` of one pixel pair through the rig with parameters ``θ``, and whether it is valid
     (the ``point_fn`` of :func:`fishnb.geometry.uncertainty.point_jacobians`, with ``model`` bound)."""
     result = triangulate(*views_at(model, theta), uv_left, uv_right)
@@ -132,8 +153,9 @@ def water_information(model: refractive.Model, shared, poses, views: refractive.
     real = np.asarray(views.real)
     shared = jnp.asarray(shared)
     n_fitted = shared.shape[0]
-    if n_fitted == N_SHARED:
-        shared = jnp.concatenate([shared, jnp.asarray(refractive.pack(FULL, model.left, model.right, 0.0)[N_SHARED:])])
+    if n_fitted == N_SHARED:  # intrinsics held at the in-air values: evaluated free, at those values
+        held = refractive.Shared.unflatten(refractive.Options(), shared)
+        shared = held._replace(intrinsics=jnp.asarray(refractive.stacked_intrinsics(model.left, model.right))).flat()
     values, jac_shared, jac_pose = (np.asarray(a)[real] for a in _view_jacobians(FULL, model, shared, poses, views))
     seen = np.asarray(views.seen)[real]
     n_residuals = int(seen.sum()) * model.board_points.shape[0] * 2
@@ -181,8 +203,7 @@ def in_air_covariance(camera: Camera, uv_px: np.ndarray, poses: np.ndarray, boar
     n = len(uv_px)
     total = refractive.padded_length(n)
     pad = lambda a: np.concatenate([a, np.repeat(a[:1], total - n, axis=0)])
-    K, dist = np.asarray(camera.K), np.asarray(camera.dist)
-    intrinsics = jnp.asarray([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *dist[:5]])
+    intrinsics = jnp.asarray(refractive.stacked_intrinsics(camera)[0])
     values, jac_kappa, jac_pose = (np.asarray(a)[:n] for a in _in_air_jacobians(camera, intrinsics, jnp.asarray(pad(poses)), jnp.asarray(pad(uv_px)), jnp.asarray(board_points)))
     sigma2, _ = residual_variance(values, N_INTRINSICS + 6 * n)
     return InAirCovariance(sigma2 * _inverse(marginal_information(jac_kappa, jac_pose)), sigma2)

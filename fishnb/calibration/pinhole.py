@@ -11,7 +11,7 @@ compared with the others: a pair that disagrees by more than
 the left means the two folders are swapped.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
@@ -28,19 +28,41 @@ PAIR_ANGLE_DEG = 2.0
 PAIR_OFFSET = 0.1  # of the baseline
 
 
-@dataclass
+@dataclass(frozen=True)
+class PairRms:
+    """RMS reprojection error (px) of one pair of files in each camera (None where the board was not found)."""
+
+    left: str
+    right: str
+    rms_left_px: float | None
+    rms_right_px: float | None
+
+
+@dataclass(frozen=True)
+class InAirRms:
+    """Calibration RMS (px) of each camera alone, and of the stereo pose."""
+
+    left: float
+    right: float
+    stereo: float
+
+
+@dataclass(frozen=True)
 class InAirCalibration:
     """An in-air rig (no port) and how well each view fits."""
 
     rig: StereoRig
-    rms_px: dict  # "left", "right": per-camera calibration RMS; "stereo": stereo RMS
-    views: list = field(default_factory=list)  # one dict per pair: files, rms_left, rms_right (None if not found)
-    warnings: list = field(default_factory=list)
-    intrinsics_std: dict = field(default_factory=dict)  # per camera: fx, fy, cx, cy, k1, k2, p1, p2, k3 (OpenCV's)
-    board_views: dict = field(default_factory=dict)  # per camera: BoardViews of the views it found the board in
+    rms_px: InAirRms
+    views: tuple[PairRms, ...]
+    warnings: tuple[str, ...]
+    intrinsics_std: dict  # per camera: fx, fy, cx, cy, k1, k2, p1, p2, k3 (OpenCV's)
+    board_views: dict  # per camera: BoardViews of the views it found the board in
+    sigma_px: dict | None = None  # per camera: residual std of the in-air problem (fishnb.calibration.covariance), once computed
 
     def as_dict(self) -> dict:
-        return {"rms_px": self.rms_px, "views": self.views, "warnings": self.warnings, "intrinsics_std": self.intrinsics_std}
+        """The report's ``air`` (``rig.json``'s ``calibration.air``)."""
+        out = {"rms_px": asdict(self.rms_px), "views": [asdict(v) for v in self.views], "warnings": list(self.warnings), "intrinsics_std": self.intrinsics_std}
+        return out if self.sigma_px is None else {**out, "sigma_px": self.sigma_px}
 
 
 @dataclass(frozen=True)
@@ -150,17 +172,9 @@ def calibrate_in_air(left: list[Detection], right: list[Detection], board: Board
             "are air/left and air/right (and water/left, water/right) swapped?"
         )
     rig = StereoRig(Camera.create(K_l, dist_l, size=left[0].size), Camera.create(K_r, dist_r, R, T, size=right[0].size), None, None)
-    views = [
-        {
-            "left": str(a.path),
-            "right": str(b.path),
-            "rms_left_px": err_l.get(a.path),
-            "rms_right_px": err_r.get(b.path),
-        }
-        for a, b in zip(left, right)
-    ]
+    views = tuple(PairRms(str(a.path), str(b.path), err_l.get(a.path), err_r.get(b.path)) for a, b in zip(left, right))
     for d in (*left, *right):
         if not d.found:
             warnings.append(f"air: board not found in {d.path}")
-    rms = {"left": rms_l, "right": rms_r, "stereo": rms_stereo}
-    return InAirCalibration(rig, rms, views, warnings, {"left": std_l, "right": std_r}, {"left": views_l, "right": views_r})
+    rms = InAirRms(rms_l, rms_r, rms_stereo)
+    return InAirCalibration(rig, rms, views, tuple(warnings), {"left": std_l, "right": std_r}, {"left": views_l, "right": views_r})

@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 import optimistix as optx
+from jax.flatten_util import ravel_pytree
 from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
@@ -115,6 +116,44 @@ def pad_views(uv_px: np.ndarray, seen: np.ndarray, poses: np.ndarray, total: int
     )
 
 
+class Shared(NamedTuple):
+    """The parameters every view shares, as a pytree; the solver and the covariance see it flattened
+    (:meth:`flat`, in :data:`SHARED_NAMES` order, then the intrinsics of :data:`INTRINSIC_NAMES`, left then right)."""
+
+    normal: Float[ArrayLike, "2"]  # δ of ``perturb_unit(normal0, δ)``, the tangent-plane chart at the model's normal0
+    distance: Float[ArrayLike, ""]  # of the air-side glass surface, n · x = d (left camera frame, mm)
+    right_rotation: Float[ArrayLike, "3"]  # rotation vector of the right camera (world -> camera)
+    right_translation: Float[ArrayLike, "3"]
+    intrinsics: Float[ArrayLike, "2 9"] | None  # fx fy cx cy k1 k2 p1 p2 k3 of each camera; None: held at the in-air values
+
+    def flat(self) -> Float[Array, "s"]:
+        return ravel_pytree(self)[0]
+
+    @staticmethod
+    def template(options: "Options") -> "Shared":
+        """Zeros of the layout that ``options`` fits."""
+        return Shared(jnp.zeros(2), jnp.zeros(()), jnp.zeros(3), jnp.zeros(3), jnp.zeros((2, len(INTRINSIC_NAMES))) if options.free_intrinsics else None)
+
+    @staticmethod
+    def unflatten(options: "Options", flat: Float[ArrayLike, "s"]) -> "Shared":
+        return ravel_pytree(Shared.template(options))[1](jnp.asarray(flat))
+
+    @staticmethod
+    def slices(options: "Options") -> "Shared":
+        """Where each block lies in the flat vector (a ``Shared`` of slices; None for held intrinsics)."""
+        bounds, start = [], 0
+        for block in Shared.template(options):
+            size = None if block is None else int(np.size(block))
+            bounds.append(None if size is None else slice(start, start + size))
+            start += size or 0
+        return Shared(*bounds)
+
+
+def stacked_intrinsics(*cameras: Camera) -> np.ndarray:
+    """``fx fy cx cy k1 k2 p1 p2 k3`` (:data:`INTRINSIC_NAMES`) of each camera, ``(n, 9)``."""
+    return np.array([[*np.asarray(c.K)[[0, 1, 0, 1], [0, 1, 2, 2]], *np.asarray(c.dist[:5])] for c in cameras])
+
+
 def camera_with_intrinsics(template: Camera, intrinsics, R, t, n_dist: int) -> Camera:
     """``template`` with pose ``(R, t)`` and, unless None, intrinsics ``fx fy cx cy k1 k2 p1 p2 k3`` (INTRINSIC_NAMES)."""
     if intrinsics is None:
@@ -125,28 +164,25 @@ def camera_with_intrinsics(template: Camera, intrinsics, R, t, n_dist: int) -> C
 
 
 def unpack(options: Options, model: Model, shared: Float[ArrayLike, "s"]) -> tuple[Camera, Camera, FlatPort]:
-    """Left camera, right camera and port of a shared-parameter vector.
+    """Left camera, right camera and port of a flat shared-parameter vector (:class:`Shared`).
 
     Both cameras get the longer of the two distortion lengths (the extra
     coefficients are zero), so that they stack into one batched projection.
     """
-    free = options.free_intrinsics
+    p = Shared.unflatten(options, shared)
+    left_intrinsics, right_intrinsics = (None, None) if p.intrinsics is None else p.intrinsics
     n_dist = max(model.left.n_dist, model.right.n_dist)
-    left = camera_with_intrinsics(model.left, shared[9:18] if free else None, jnp.eye(3), jnp.zeros(3), n_dist)
-    right = camera_with_intrinsics(model.right, shared[18:27] if free else None, rotvec_to_matrix(shared[3:6]), shared[6:9], n_dist)
-    normal = perturb_unit(model.normal0, shared[:2])
-    port = FlatPort(normal, shared[2], model.thickness, model.n_air, model.n_glass, model.n_water)
+    left = camera_with_intrinsics(model.left, left_intrinsics, jnp.eye(3), jnp.zeros(3), n_dist)
+    right = camera_with_intrinsics(model.right, right_intrinsics, rotvec_to_matrix(p.right_rotation), p.right_translation, n_dist)
+    port = FlatPort(perturb_unit(model.normal0, p.normal), p.distance, model.thickness, model.n_air, model.n_glass, model.n_water)
     return left, right, port
 
 
 def pack(options: Options, left: Camera, right: Camera, distance_mm) -> np.ndarray:
-    """Shared parameters at ``δ = 0`` (the normal is the model's ``normal0``)."""
-    values = [np.zeros(2), [float(distance_mm)], np.asarray(matrix_to_rotvec(right.R_cam_world)), np.asarray(right.t_cam_world)]
-    if options.free_intrinsics:
-        for camera in (left, right):
-            K = np.asarray(camera.K)
-            values.append([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *np.asarray(camera.dist[:5])])
-    return np.concatenate([np.ravel(v) for v in values])
+    """The flat shared parameters (:class:`Shared`) at ``δ = 0`` (the normal is the model's ``normal0``)."""
+    intrinsics = stacked_intrinsics(left, right) if options.free_intrinsics else None
+    shared = Shared(np.zeros(2), np.asarray(float(distance_mm)), np.asarray(matrix_to_rotvec(right.R_cam_world)), np.asarray(right.t_cam_world), intrinsics)
+    return np.asarray(shared.flat())
 
 
 def pose_to_vector(R_world_board, t_world_board) -> np.ndarray:

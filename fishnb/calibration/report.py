@@ -7,9 +7,11 @@ into the standard deviations, correlations and their sources that the
 report (``rig.json``'s ``calibration.uncertainty``) holds.
 """
 
+from dataclasses import asdict, dataclass
+
 import numpy as np
 
-from fishnb.calibration.covariance import PARAMETER_NAMES, CalibrationCovariance
+from fishnb.calibration.covariance import BLOCKS, PARAMETER_NAMES, CalibrationCovariance
 
 # Below this spread of board depths (as a fraction of their mean) the glass
 # distance is poorly observed: every board sees the same refraction.
@@ -28,33 +30,71 @@ def view_rms(errors_px: np.ndarray, views) -> np.ndarray:
     return rms[np.asarray(views.real)]
 
 
-def glass_and_pose_std(covariance: np.ndarray) -> dict:
-    """Standard deviations of the glass normal (deg, RMS angle ``sqrt(tr Σ_nn)``), distance (mm) and stereo pose."""
+@dataclass(frozen=True)
+class ParameterStd:
+    """Standard deviations of the glass and the stereo pose: the normal as an RMS angle ``sqrt(tr Σ_nn)``."""
+
+    normal_std_deg: float
+    distance_std_mm: float
+    right_rotation_std_deg: float
+    right_translation_std_mm: tuple[float, float, float]
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "right_translation_std_mm": list(self.right_translation_std_mm)}
+
+
+def glass_and_pose_std(covariance: np.ndarray) -> ParameterStd:
+    """:class:`ParameterStd` of a covariance over :data:`fishnb.calibration.covariance.PARAMETER_NAMES`."""
     std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
     deg = np.degrees(1.0)
-    return {
-        "normal_std_deg": float(np.sqrt(max(np.trace(covariance[:2, :2]), 0.0)) * deg),
-        "distance_std_mm": float(std[2]),
-        "right_rotation_std_deg": float(np.sqrt(max(np.trace(covariance[3:6, 3:6]), 0.0)) * deg),
-        "right_translation_std_mm": std[6:9].tolist(),
-    }
+    b = BLOCKS
+    return ParameterStd(
+        float(np.sqrt(max(np.trace(covariance[b.normal, b.normal]), 0.0)) * deg),
+        float(std[b.distance][0]),
+        float(np.sqrt(max(np.trace(covariance[b.right_rotation, b.right_rotation]), 0.0)) * deg),
+        tuple(std[b.right_translation].tolist()),
+    )
 
 
-def summarise_covariance(covariance: CalibrationCovariance, intrinsics_counted: bool) -> dict:
+@dataclass(frozen=True, eq=False)
+class Uncertainty:
+    """A calibration's covariance ``(27, 27)`` over ``names``, its correlations, and what each source contributes."""
+
+    names: tuple[str, ...]
+    covariance: np.ndarray
+    correlation: np.ndarray  # 0 for parameters held exact
+    total: ParameterStd  # of ``covariance``
+    intrinsics_counted: bool  # whether the in-air intrinsics' errors are in ``covariance``
+    water_corners: ParameterStd  # corner noise under water alone (intrinsics exact)
+    in_air_intrinsics: ParameterStd  # what the in-air intrinsics' errors add
+
+    @property
+    def std(self) -> dict[str, float]:
+        return dict(zip(self.names, np.sqrt(np.clip(np.diag(self.covariance), 0.0, None)).tolist()))
+
+    def as_dict(self) -> dict:
+        """The report's ``uncertainty`` (``rig.json``'s ``calibration.uncertainty``)."""
+        return {
+            "names": list(self.names),
+            "covariance": self.covariance.tolist(),
+            "correlation": self.correlation.tolist(),
+            "std": self.std,
+            **self.total.as_dict(),
+            "intrinsics_counted": self.intrinsics_counted,
+            "sources": {"water_corners": self.water_corners.as_dict(), "in_air_intrinsics": self.in_air_intrinsics.as_dict()},
+        }
+
+
+def summarise_covariance(covariance: CalibrationCovariance, intrinsics_counted: bool) -> Uncertainty:
     """Covariance, standard deviations, correlations, and what corner noise under water and the in-air intrinsics each contribute."""
-    total = covariance.covariance
+    total = np.asarray(covariance.covariance)
     std = np.sqrt(np.clip(np.diag(total), 0.0, None))
     scale = np.outer(std, std)
-    correlation = np.divide(total, scale, out=np.zeros_like(total), where=scale > 0)  # 0 for parameters held exact
-    return {
-        "names": list(PARAMETER_NAMES),
-        "covariance": total.tolist(),
-        "correlation": correlation.tolist(),
-        "std": dict(zip(PARAMETER_NAMES, std.tolist())),
-        **glass_and_pose_std(total),
-        "intrinsics_counted": intrinsics_counted,
-        "sources": {"water_corners": glass_and_pose_std(covariance.water_corners), "in_air_intrinsics": glass_and_pose_std(covariance.in_air_intrinsics)},
-    }
+    correlation = np.divide(total, scale, out=np.zeros_like(total), where=scale > 0)
+    return Uncertainty(
+        tuple(PARAMETER_NAMES), total, correlation, glass_and_pose_std(total), intrinsics_counted,
+        glass_and_pose_std(covariance.water_corners), glass_and_pose_std(covariance.in_air_intrinsics),
+    )
 
 
 def warnings_for(depths_mm: np.ndarray, rms: np.ndarray, distance_std_mm: float, names: list[tuple[str, str]]) -> list[str]:

@@ -27,15 +27,19 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from fishnb.calibration import refractive
-from fishnb.calibration.covariance import N_SHARED, full_covariance, point_at, rig_model, rig_parameters, views_at
+from fishnb.calibration.covariance import BLOCKS, RigModel, full_covariance, point_at, rig_model, rig_parameters, views_at
 from fishnb.geometry import uncertainty as propagation
+from fishnb.geometry.port import FlatPort
 from fishnb.geometry.rotation import perturb_unit
 from fishnb.geometry.triangulate import triangulate
 from fishnb.rig import StereoRig
 
 # The parameters of the calibration covariance in three groups, for an error budget.
-PARAMETER_GROUPS = {"glass (normal, distance)": slice(0, 3), "stereo pose": slice(3, N_SHARED), "intrinsics": slice(N_SHARED, None)}
+PARAMETER_GROUPS = {
+    "glass (normal, distance)": slice(BLOCKS.normal.start, BLOCKS.distance.stop),
+    "stereo pose": slice(BLOCKS.right_rotation.start, BLOCKS.right_translation.stop),
+    "intrinsics": BLOCKS.intrinsics,
+}
 
 
 def water_index(temperature_c: float = 20.0, salinity_psu: float = 0.0, wavelength_nm: float = 589.0) -> float:
@@ -49,16 +53,23 @@ def water_index(temperature_c: float = 20.0, salinity_psu: float = 0.0, waveleng
 
 def perturbed_rig(rig: StereoRig, distance_error_mm: float = 0.0, normal_error_deg: float = 0.0, normal_azimuth_deg: float = 0.0, n_water=None) -> StereoRig:
     """The rig with its glass distance off by ``distance_error_mm``, its normal tilted by ``normal_error_deg``
-    (towards ``normal_azimuth_deg`` in the glass plane) and, optionally, another water index."""
+    (towards ``normal_azimuth_deg`` in the glass plane) and, optionally, another water index.
+
+    A right camera with a port of its own gets the same errors on its port.
+    """
     azimuth = np.deg2rad(normal_azimuth_deg)
     delta = np.deg2rad(normal_error_deg) * jnp.array([np.cos(azimuth), np.sin(azimuth)])
-    normal = perturb_unit(rig.port.normal, delta)
-    n_water = float(rig.port.n_water) if n_water is None else n_water
-    return rig.with_port(distance=float(rig.port.distance) + distance_error_mm, normal=normal, n_water=n_water)
+
+    def perturbed(port):
+        water = port.n_water if n_water is None else jnp.asarray(n_water, dtype=float)
+        return FlatPort(perturb_unit(port.normal, delta), port.distance + distance_error_mm, port.thickness, port.n_air, port.n_glass, water)
+
+    right = None if rig.port_right is None else perturbed(rig.port_right)
+    return StereoRig(rig.left, rig.right, perturbed(rig.port_left), right, rig.extra)
 
 
 def fish_grid(rig: StereoRig, depths_mm, lateral, fish_length_mm: float, direction=(1.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    """Fish end points ``(d, l, 2, 3)`` centred at each depth behind the glass and lateral position.
+    """Fish end points ``(d, l, 2, 3)`` centred at each depth behind the (left camera's) glass and lateral position.
 
     ``lateral`` are fractions of the distance from the cameras along the
     image rows (±0.4 spans most of the shared field of view), from the point
@@ -136,12 +147,12 @@ JACOBIAN_CHUNK = 128
 
 
 @eqx.filter_jit
-def _chunk_jacobians(model: refractive.Model, theta, uv_left, uv_right):
+def _chunk_jacobians(model: RigModel, theta, uv_left, uv_right):
     point = partial(point_at, model)
     return tuple(propagation.point_jacobians(point, theta, uv_left[:, end], uv_right[:, end]) for end in (0, 1))
 
 
-def _end_jacobians(model: refractive.Model, theta, uv_left: np.ndarray, uv_right: np.ndarray):
+def _end_jacobians(model: RigModel, theta, uv_left: np.ndarray, uv_right: np.ndarray):
     """:class:`fishnb.geometry.uncertainty.PointJacobians` of both ends of fish ``(n, 2, 2)`` pixels.
 
     Computed in chunks of :data:`JACOBIAN_CHUNK` fish, the last one filled up
@@ -228,8 +239,8 @@ def sample_rigs(rig: StereoRig, covariance, n: int, rng: np.random.Generator) ->
     draws = rng.multivariate_normal(rig_parameters(rig), full_covariance(covariance), size=n)
     out = []
     for theta in draws:
-        left, port, right, _ = views_at(model, jnp.asarray(theta))
-        out.append(StereoRig(left, right, port, port, rig.extra))
+        left, port_left, right, port_right = views_at(model, jnp.asarray(theta))
+        out.append(StereoRig(left, right, port_left, port_right, rig.extra))
     return out
 
 

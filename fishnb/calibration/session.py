@@ -6,7 +6,7 @@
 elsewhere and for tests.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -17,7 +17,7 @@ from fishnb.calibration import covariance as calibration_covariance
 from fishnb.calibration import initial, refractive, report
 from fishnb.calibration.board import Board
 from fishnb.calibration.corners import Detection, detect_files, list_images, read_grey, suggest_board
-from fishnb.calibration.pinhole import InAirCalibration, calibrate_in_air, check_pairs
+from fishnb.calibration.pinhole import InAirCalibration, PairRms, calibrate_in_air, check_pairs
 from fishnb.errors import FishnbInputError
 from fishnb.geometry.rotation import perturb_unit, rotvec_to_matrix
 from fishnb.rig import StereoRig
@@ -26,16 +26,98 @@ from fishnb.timing import StageTimer
 MIN_WATER_VIEWS = 3
 
 
-@dataclass
+@dataclass(frozen=True)
+class Glass:
+    """The port's measured constants, as the user gave them."""
+
+    thickness_mm: float
+    n_air: float
+    n_glass: float
+    n_water: float
+
+
+@dataclass(frozen=True, eq=False)
+class DistanceSearch:
+    """The grid search of :mod:`fishnb.calibration.initial`: candidate glass distances and their total PnP cost (px²)."""
+
+    candidates_mm: np.ndarray
+    cost: np.ndarray
+
+    def as_dict(self) -> dict:
+        return {"candidates_mm": self.candidates_mm.tolist(), "cost": self.cost.tolist()}
+
+
+@dataclass(frozen=True)
+class Start:
+    """Where the joint refinement started: the glass distance, the user's guess (None: searched) and the search."""
+
+    distance_mm: float
+    guess_mm: float | None
+    search: DistanceSearch | None
+
+    def as_dict(self) -> dict:
+        return {"distance_mm": self.distance_mm, "guess_mm": self.guess_mm, "search": None if self.search is None else self.search.as_dict()}
+
+
+@dataclass(frozen=True)
+class WaterRms:
+    """RMS pixel error over the views each camera saw after the refinement (None if it saw none), and both before it."""
+
+    left: float | None
+    right: float | None
+    before_refinement: float | None
+
+
+@dataclass(frozen=True)
+class WaterView(PairRms):
+    """A water view's RMS errors after the refinement and the depth of its board behind the glass (mm)."""
+
+    depth_mm: float
+
+
+@dataclass(frozen=True, eq=False)
 class WaterCalibration:
-    """The refractive rig and everything the report says about it."""
+    """The refractive rig and everything the report says about it (:meth:`as_dict`: ``rig.json``'s ``calibration``)."""
 
     rig: StereoRig
-    report: dict
-    covariance: np.ndarray  # (27, 27) over fishnb.calibration.covariance.PARAMETER_NAMES, both problems together
+    status: str  # "converged", or optimistix' result of a refinement that stopped
+    steps: int
+    options: refractive.Options
+    glass: Glass
+    initial: Start
+    rms_px: WaterRms
+    sigma_px: float  # corner noise estimated from the residuals
+    degrees_of_freedom: int
+    views: tuple[WaterView, ...]
+    uncertainty: report.Uncertainty
+    warnings: tuple[str, ...]
     initial_rms_px: np.ndarray  # (v, 2) before the joint refinement
     final_rms_px: np.ndarray  # (v, 2) after
-    corner_errors_px: tuple = field(default_factory=tuple)  # (before, after), each (v, 2, k, 2)
+    corner_errors_px: tuple  # (before, after), each (v, 2, k, 2)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(27, 27) over :data:`fishnb.calibration.covariance.PARAMETER_NAMES`, both problems together."""
+        return self.uncertainty.covariance
+
+    def as_dict(self) -> dict:
+        return {
+            "status": self.status,
+            "steps": self.steps,
+            "loss": self.options.loss,
+            "loss_scale_px": self.options.loss_scale_px,
+            "free_intrinsics": self.options.free_intrinsics,
+            "glass": asdict(self.glass),
+            "initial": self.initial.as_dict(),
+            "rms_px": asdict(self.rms_px),
+            "sigma_px": self.sigma_px,
+            "degrees_of_freedom": self.degrees_of_freedom,
+            "views": [asdict(v) for v in self.views],
+            "port": {"normal": np.asarray(self.rig.port.normal).tolist(), "distance_mm": float(self.rig.port.distance)},
+            "baseline_mm": self.rig.baseline_mm,
+            "uncertainty": self.uncertainty.as_dict(),
+            "warnings": list(self.warnings),
+        }
 
 
 def _rig(options, model, shared) -> StereoRig:
@@ -87,7 +169,7 @@ def calibrate_water(
         if distance_guess_mm is None:
             candidates = initial.distance_candidates(rig_air, apparent, model.normal0, thickness_mm)
             distance0, costs = initial.search_distance(options, model, rig_air, uv_px, seen, apparent, candidates)
-            search = {"candidates_mm": candidates.tolist(), "cost": costs.tolist()}
+            search = DistanceSearch(np.asarray(candidates), np.asarray(costs))
         else:
             distance0, search = float(distance_guess_mm), None
         views, poses0 = initial.start_poses(options, model, rig_air, uv_px, seen, apparent, distance0)
@@ -98,9 +180,10 @@ def calibrate_water(
         converged = bool(solution.result == optx.RESULTS.successful)
     with timer.stage("covariance"):
         # Re-centre the normal's chart on the estimate, so that δ = 0 there.
-        normal = perturb_unit(model.normal0, solution.shared[:2])
+        fitted = refractive.Shared.unflatten(options, solution.shared)
+        normal = perturb_unit(model.normal0, fitted.normal)
         model = refractive.Model(model.left, model.right, normal, model.thickness, model.n_air, model.n_glass, model.n_water, model.board_points)
-        shared = solution.shared.at[:2].set(0.0)
+        shared = fitted._replace(normal=jnp.zeros(2)).flat()
         information, sigma2, dof = calibration_covariance.water_information(model, shared, solution.poses, views)
         joint = calibration_covariance.stacked_covariance(information, sigma2, intrinsics_covariance, options.free_intrinsics)
         errors_after = np.asarray(refractive.all_corner_errors(options, model, shared, solution.poses, views))
@@ -111,30 +194,16 @@ def calibrate_water(
     board_centres = np.einsum("vij,j->vi", np.asarray(rotvec_to_matrix(jnp.asarray(poses[:, :3]))), board.centre()) + poses[:, 3:]
     depths = board_centres @ np.asarray(normal) - float(rig.port.distance + rig.port.thickness)
     uncertainty = report.summarise_covariance(joint, intrinsics_covariance is not None or options.free_intrinsics)
-    warnings = report.warnings_for(depths, rms_after, uncertainty["distance_std_mm"], names)
+    warnings = report.warnings_for(depths, rms_after, uncertainty.total.distance_std_mm, names)
     if not converged:
         warnings.insert(0, f"the joint refinement did not converge ({solution.result}); the rig is the last iterate")
-    out = {
-        "status": "converged" if converged else str(solution.result),
-        "steps": int(solution.steps),
-        "loss": options.loss,
-        "loss_scale_px": options.loss_scale_px,
-        "free_intrinsics": options.free_intrinsics,
-        "glass": {"thickness_mm": thickness_mm, "n_air": n_air, "n_glass": n_glass, "n_water": n_water},
-        "initial": {"distance_mm": distance0, "guess_mm": distance_guess_mm, "search": search},
-        "rms_px": {"left": _rms(rms_after[:, 0]), "right": _rms(rms_after[:, 1]), "before_refinement": _rms(rms_before)},
-        "sigma_px": float(np.sqrt(sigma2)),
-        "degrees_of_freedom": dof,
-        "views": [
-            {"left": a, "right": b, "rms_left_px": _value(r[0]), "rms_right_px": _value(r[1]), "depth_mm": float(z)}
-            for (a, b), r, z in zip(names, rms_after, depths)
-        ],
-        "port": {"normal": np.asarray(rig.port.normal).tolist(), "distance_mm": float(rig.port.distance)},
-        "baseline_mm": rig.baseline_mm,
-        "uncertainty": uncertainty,
-        "warnings": warnings,
-    }
-    return WaterCalibration(rig, out, joint.covariance, rms_before, rms_after, (errors_before[real], errors_after[real]))
+    return WaterCalibration(
+        rig, "converged" if converged else str(solution.result), int(solution.steps), options,
+        Glass(thickness_mm, n_air, n_glass, n_water), Start(distance0, distance_guess_mm, search),
+        WaterRms(_rms(rms_after[:, 0]), _rms(rms_after[:, 1]), _rms(rms_before)), float(np.sqrt(sigma2)), dof,
+        tuple(WaterView(a, b, _value(r[0]), _value(r[1]), float(z)) for (a, b), r, z in zip(names, rms_after, depths)),
+        uncertainty, tuple(warnings), rms_before, rms_after, (errors_before[real], errors_after[real]),
+    )
 
 
 def _rms(per_view_px: np.ndarray) -> float | None:
@@ -147,14 +216,22 @@ def _value(x) -> float | None:
     return None if not np.isfinite(x) else float(x)
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class FolderCalibration:
-    """Result of :func:`calibrate_folder`: the rig (report under ``extra["calibration"]``) and the stages."""
+    """Result of :func:`calibrate_folder`: the rig (report :meth:`as_dict` under ``extra["calibration"]``) and the stages.
+
+    ``water.warnings`` holds every warning of the session (in air, coverage, boards not found, through the glass).
+    """
 
     rig: StereoRig
+    board: Board
     air: InAirCalibration
     water: WaterCalibration
     detections: dict  # "air"/"water" -> (left list, right list) of Detection
+
+    def as_dict(self) -> dict:
+        board = {"cols": self.board.cols, "rows": self.board.rows, "square_mm": self.board.square_mm}
+        return {**self.water.as_dict(), "board": board, "air": self.air.as_dict()}
 
 
 def _no_board_error(detections: list[Detection], board: Board, medium: str) -> FishnbInputError:
@@ -242,11 +319,11 @@ def calibrate_folder(
     left, right = detections["water"]
     uv, seen, names = stack_corners(left, right, board)
     water = calibrate_water(air.rig, board, uv, seen, thickness_mm, n_glass, n_water, n_air, distance_guess_mm, options, names, timer, intrinsics)
-    water.report["warnings"] = air.warnings + _coverage_warnings(detections, air.rig) + [f"water: board not found in {d.path}" for d in left + right if not d.found] + water.report["warnings"]
-    water.report["board"] = {"cols": board.cols, "rows": board.rows, "square_mm": board.square_mm}
-    water.report["air"] = {**air.as_dict(), "sigma_px": sigma_air}
-    rig = water.rig.with_extra(calibration=water.report)
-    return FolderCalibration(rig, air, water, detections)
+    not_found = tuple(f"water: board not found in {d.path}" for d in left + right if not d.found)
+    water = replace(water, warnings=air.warnings + tuple(_coverage_warnings(detections, air.rig)) + not_found + water.warnings)
+    air = replace(air, sigma_px=sigma_air)
+    result = FolderCalibration(water.rig, board, air, water, detections)
+    return replace(result, rig=water.rig.with_extra(calibration=result.as_dict()))
 
 
 def _px(value) -> str:

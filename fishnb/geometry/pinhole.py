@@ -43,15 +43,28 @@ def _camera_from_params(params, template: Camera) -> Camera:
     return Camera(K, dist, rotvec_to_matrix(params[9:12]), params[12:15], template.size, 5)
 
 
+class PinholeFit(eqx.Module):
+    """The fitted pinhole camera and how its fit ended (``result``: optimistix' status; ``steps`` taken)."""
+
+    camera: Camera
+    result: optx.RESULTS
+    steps: Array
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.result == optx.RESULTS.successful)
+
+
 @eqx.filter_jit
 def fit_underwater_pinhole(
     camera: Camera, port: FlatPort, depth_range_mm=(40.0, 400.0), max_steps: int = 200
-) -> Camera:
+) -> PinholeFit:
     """Best pinhole camera (5 distortion terms) for the refractive ``camera`` + ``port`` over a volume.
 
     Minimises the pixel error over :func:`working_volume_points` with
     Levenberg-Marquardt, starting from the in-air camera with its focal
     length scaled by ``n_water / n_air`` (the paraxial effect of the port).
+    Never raises: a fit that did not converge says so in ``result``.
     """
     p_world, uv, valid = working_volume_points(camera, port, depth_range_mm)
     p_world = jnp.where(valid[:, None], p_world, p_world[0])
@@ -73,4 +86,4 @@ def fit_underwater_pinhole(
     solution = optx.least_squares(
         residuals, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10), start, max_steps=max_steps, throw=False
     )
-    return _camera_from_params(solution.value, camera)
+    return PinholeFit(_camera_from_params(solution.value, camera), solution.result, solution.stats["num_steps"])

@@ -25,13 +25,14 @@ def plot_calibration_shots(images, corners=None, titles=None, columns: int = 2, 
     return fig
 
 
-def plot_calibration_view_rms(air_views: list, water_views: list, ax=None):
-    """RMS reprojection error of every view and camera, in air and through the glass (px)."""
+def plot_calibration_view_rms(air_views, water_views, ax=None):
+    """RMS reprojection error of every view and camera, in air and through the glass (px): the ``views`` of
+    :class:`fishnb.calibration.pinhole.InAirCalibration` and :class:`fishnb.calibration.session.WaterCalibration`."""
     fig, axes = figure_axes(ax, 1, 2, figsize=(11, 3.5), sharey=True)
     for ax, views, title in ((axes[0], air_views, "in air (OpenCV)"), (axes[1], water_views, "through the glass (joint fit)")):
         x = np.arange(len(views))
         for offset, side, colour in ((-0.2, "left", "#1f77b4"), (0.2, "right", "#ff7f0e")):
-            values = [np.nan if v[f"rms_{side}_px"] is None else v[f"rms_{side}_px"] for v in views]
+            values = [np.nan if getattr(v, f"rms_{side}_px") is None else getattr(v, f"rms_{side}_px") for v in views]
             ax.bar(x + offset, values, width=0.4, color=colour, label=side)
         ax.set_xlabel("view")
         ax.set_title(title)
@@ -58,14 +59,15 @@ def plot_calibration_residuals(errors_before, errors_after, seen, ax=None):
     return fig
 
 
-def plot_distance_search(report: dict, true_distance_mm: float | None = None, ax=None):
-    """Cost of the refraction-aware PnP over the candidate glass distances of the initial grid search."""
-    search = report["initial"]["search"]
+def plot_distance_search(start, refined_distance_mm: float, true_distance_mm: float | None = None, ax=None):
+    """Cost of the refraction-aware PnP over the candidate glass distances of the initial grid search
+    (``start``: a :class:`fishnb.calibration.session.Start`), the start it chose and the refined distance."""
+    search = start.search
     fig, ax = figure_axes(ax, figsize=(6, 3.5))
     if search is not None:
-        ax.semilogy(search["candidates_mm"], search["cost"], "o-", label="total PnP cost")
-    ax.axvline(report["initial"]["distance_mm"], color="#2ca02c", ls="--", label="start")
-    ax.axvline(report["port"]["distance_mm"], color="#d62728", label="refined")
+        ax.semilogy(search.candidates_mm, search.cost, "o-", label="total PnP cost")
+    ax.axvline(start.distance_mm, color="#2ca02c", ls="--", label="start")
+    ax.axvline(refined_distance_mm, color="#d62728", label="refined")
     if true_distance_mm is not None:
         ax.axvline(true_distance_mm, color="k", ls=":", label="truth")
     ax.set_xscale("log")
@@ -76,11 +78,10 @@ def plot_distance_search(report: dict, true_distance_mm: float | None = None, ax
     return fig
 
 
-def plot_calibration_uncertainty(report: dict, ax=None):
-    """Standard deviation of each shared parameter and their correlations (Gauss-Newton covariance)."""
-    u = report["uncertainty"]
-    names = u["names"]
-    std = np.array([u["std"][n] for n in names])
+def plot_calibration_uncertainty(uncertainty, ax=None):
+    """Standard deviation of each parameter and their correlations (a :class:`fishnb.calibration.report.Uncertainty`)."""
+    names = list(uncertainty.names)
+    std = np.array([uncertainty.std[n] for n in names])
     angular = np.array([n.startswith(("normal", "r")) and not n.startswith("rms") for n in names])
     shown = np.where(angular, np.degrees(std), std)
     fig, axes = figure_axes(ax, 1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [1, 1.1]})
@@ -89,7 +90,7 @@ def plot_calibration_uncertainty(report: dict, ax=None):
     axes[0].xaxis.set_minor_formatter(plt.NullFormatter())
     axes[0].set_xlabel("standard deviation (deg for angles, mm for lengths, px for intrinsics)")
     axes[0].invert_yaxis()
-    image = axes[1].imshow(np.asarray(u["correlation"]), cmap="RdBu_r", vmin=-1, vmax=1)
+    image = axes[1].imshow(np.asarray(uncertainty.correlation), cmap="RdBu_r", vmin=-1, vmax=1)
     axes[1].set_xticks(range(len(names)), names, rotation=90, fontsize=7)
     axes[1].set_yticks(range(len(names)), names, fontsize=7)
     axes[1].set_title("correlation")
