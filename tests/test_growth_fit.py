@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fishnb.growth.fit import (
-    IdentifiabilityLimits, fit_linear, fit_rows, fit_von_bertalanffy, held_out_linear, von_bertalanffy_mm,
+    Bootstrap, GrowthFit, IdentifiabilityLimits, fit_linear, fit_rows, fit_von_bertalanffy, held_out_linear, von_bertalanffy_mm,
 )
 
 TRUTH = (75.0, 0.015, -40.0)  # a cohort hatched 40 days before the first session
@@ -18,6 +18,22 @@ def test_exact_curve_is_recovered():
     fit, _ = fit_von_bertalanffy(DAYS, von_bertalanffy_mm(DAYS, *TRUTH), np.ones(8))
     np.testing.assert_allclose(fit.values, TRUTH, rtol=1e-6)
     assert fit.converged and fit.identifiable and fit.chi2 < 1e-10 and fit.dof == 5
+
+
+def test_parameter_ellipse_and_central_region_are_what_the_figure_draws(rng):
+    covariance = np.array([[16.0, -0.01, 0.0], [-0.01, 1e-5, 0.0], [0.0, 0.0, 1.0]])
+    fit = GrowthFit(*TRUTH, covariance, 1.0, 5, 1.0, True, 8, 98.0)
+    for radius in (1.0, 2.0):
+        offsets = fit.ellipse(radius) - np.array(TRUTH[:2])[:, None]
+        mahalanobis = np.einsum("in,ij,jn->n", offsets, np.linalg.inv(covariance[:2, :2]), offsets)
+        np.testing.assert_allclose(mahalanobis, radius**2, rtol=1e-9)
+    assert GrowthFit(*TRUTH, np.full((3, 3), np.nan), 1.0, 5, 1.0, False, 8, 98.0).ellipse() is None
+    draws = rng.normal(size=(1000, 3))
+    draws[:10, 1] = np.nan
+    region = Bootstrap(draws, ("L_inf_mm", "k_per_day", "t0_day"), 1.0).central_region(0.96)
+    assert len(region.draws) == 990 and np.isfinite(region.draws).all()
+    inside = ((region.draws >= region.low) & (region.draws <= region.high)).all(1)
+    assert region.outside == int((~inside).sum()) and 0.05 < region.outside / 990 < 0.1  # 2 % in each tail of each axis
 
 
 def test_covariance_is_inverse_information_from_finite_differences():

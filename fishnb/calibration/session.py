@@ -96,6 +96,11 @@ class WaterCalibration:
     corner_errors_px: tuple  # (before, after), each (v, 2, k, 2)
 
     @property
+    def corner_rms_px(self) -> tuple[float | None, float | None]:
+        """RMS pixel error of every corner seen, both cameras together, before and after the refinement."""
+        return _rms(self.initial_rms_px), _rms(self.final_rms_px)
+
+    @property
     def covariance(self) -> np.ndarray:
         """(27, 27) over :data:`fishnb.calibration.covariance.PARAMETER_NAMES`, both problems together."""
         return self.uncertainty.covariance

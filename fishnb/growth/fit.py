@@ -28,6 +28,7 @@ close to -1, and only the growth rate over the sessions is known.
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -191,6 +192,22 @@ class Bootstrap:
             out[name] = {"sd": float((q[2] - q[1]) / 2), "ci95": [float(q[0]), float(q[3])]}
         return out
 
+    def central_region(self, fraction: float = 0.96) -> "CentralRegion":
+        """The refits of ``L_inf`` and ``k`` that are finite, the box holding the central ``fraction`` of each, and how many lie outside it."""
+        draws = self.draws[np.isfinite(self.draws[:, :2]).all(1), :2]
+        tail = (1.0 - fraction) / 2
+        low, high = np.quantile(draws, [tail, 1.0 - tail], axis=0) if len(draws) else (np.full(2, np.nan),) * 2
+        return CentralRegion(draws, low, high, int(np.sum(((draws < low) | (draws > high)).any(1))))
+
+
+class CentralRegion(NamedTuple):
+    """:meth:`Bootstrap.central_region`: finite ``(L_inf, k)`` refits ``(m, 2)``, the box ``low``-``high`` and the count outside it."""
+
+    draws: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    outside: int
+
 
 @dataclass(frozen=True)
 class GrowthFit:
@@ -236,6 +253,15 @@ class GrowthFit:
         design = _jacobian(day, *self.values)
         variance = np.einsum("...i,ij,...j->...", design, self.covariance, design)
         return von_bertalanffy_mm(day, *self.values), np.sqrt(np.maximum(variance, 0.0))
+
+    def ellipse(self, radius: float = 1.0, n: int = 100) -> np.ndarray | None:
+        """The Gauss-Newton ``radius``-sigma ellipse of ``(L_inf, k)``, ``(2, n)`` points (None when the covariance is not finite)."""
+        covariance = self.covariance[:2, :2]
+        if not np.isfinite(covariance).all():
+            return None
+        values, vectors = np.linalg.eigh(covariance)
+        circle = np.stack([np.cos(np.linspace(0, 2 * np.pi, n)), np.sin(np.linspace(0, 2 * np.pi, n))])
+        return self.values[:2, None] + vectors @ (radius * np.sqrt(np.maximum(values, 0))[:, None] * circle)
 
 
 @dataclass(frozen=True)

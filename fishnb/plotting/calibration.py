@@ -42,14 +42,14 @@ def plot_calibration_view_rms(air_views, water_views, ax=None):
     return fig
 
 
-def plot_calibration_residuals(errors_before, errors_after, seen, ax=None):
-    """Corner residuals (px) before and after the joint refinement, both cameras (``(v, 2, k, 2)`` each)."""
+def plot_calibration_residuals(errors_before, errors_after, seen, rms_px, ax=None):
+    """Corner residuals (px) before and after the joint refinement, both cameras (``(v, 2, k, 2)`` each), with
+    their RMS ``(before, after)`` over both cameras (:attr:`fishnb.calibration.session.WaterCalibration.corner_rms_px`)."""
     fig, axes = figure_axes(ax, 1, 2, figsize=(10, 4.5))
-    for ax, errors, title in ((axes[0], errors_before, "start (grid search + PnP)"), (axes[1], errors_after, "after joint refinement")):
+    for ax, errors, rms, title in ((axes[0], errors_before, rms_px[0], "start (grid search + PnP)"), (axes[1], errors_after, rms_px[1], "after joint refinement")):
         for c, colour in ((0, "#1f77b4"), (1, "#ff7f0e")):
             e = np.asarray(errors)[np.asarray(seen)[:, c], c].reshape(-1, 2)
             ax.plot(e[:, 0], e[:, 1], ".", ms=2, color=colour, alpha=0.5, label=("left", "right")[c])
-        rms = np.sqrt(np.mean(np.sum(np.asarray(errors)[np.asarray(seen)] ** 2, -1)))
         ax.set_title(f"{title}: RMS {rms:.3f} px")
         ax.set_xlabel("u error (px)")
         ax.set_aspect("equal", "datalim")

@@ -103,7 +103,8 @@ def plot_session_distributions(distributions, columns: int = 4, ax=None):
 
 
 def plot_growth_parameters(fit, truth=None, ax=None):
-    """Bootstrap refits of ``L_inf`` and ``k`` with the Gauss-Newton 1- and 2-sigma ellipses: the identifiability picture.
+    """Bootstrap refits of ``L_inf`` and ``k`` (:meth:`fishnb.growth.fit.Bootstrap.central_region`) with the Gauss-Newton
+    1- and 2-sigma ellipses (:meth:`fishnb.growth.fit.GrowthFit.ellipse`): the identifiability picture.
 
     A long thin cloud along a falling diagonal means the sessions do not
     separate a high plateau reached slowly from a low one reached fast.  The
@@ -113,25 +114,21 @@ def plot_growth_parameters(fit, truth=None, ax=None):
     if ax is None:
         fig, ax = plt.subplots(figsize=(5, 4))
     fig = ax.figure
-    if fit.bootstrap is not None:
-        draws = fit.bootstrap.draws[np.isfinite(fit.bootstrap.draws[:, :2]).all(1), :2]
-        low, high = np.quantile(draws, [0.02, 0.98], axis=0) if len(draws) else (np.full(2, np.nan),) * 2
-        outside = int(np.sum(((draws < low) | (draws > high)).any(1)))
-        ax.plot(draws[:, 0], draws[:, 1], ".", color="tab:blue", alpha=0.4, ms=4, label=f"bootstrap refits ({len(draws)}, {outside} outside the view)")
-    covariance = fit.covariance[:2, :2]
-    if np.isfinite(covariance).all():
-        values, vectors = np.linalg.eigh(covariance)
-        circle = np.stack([np.cos(np.linspace(0, 2 * np.pi, 100)), np.sin(np.linspace(0, 2 * np.pi, 100))])
-        for radius, style in ((1.0, "-"), (2.0, "--")):
-            ellipse = vectors @ (radius * np.sqrt(np.maximum(values, 0))[:, None] * circle)
-            ax.plot(fit.L_inf_mm + ellipse[0], fit.k_per_day + ellipse[1], style, color="k", lw=1, label=f"{radius:.0f} sigma (Gauss-Newton)")
+    region = None if fit.bootstrap is None else fit.bootstrap.central_region(0.96)
+    if region is not None:
+        ax.plot(region.draws[:, 0], region.draws[:, 1], ".", color="tab:blue", alpha=0.4, ms=4,
+                label=f"bootstrap refits ({len(region.draws)}, {region.outside} outside the view)")
+    for radius, style in ((1.0, "-"), (2.0, "--")):
+        ellipse = fit.ellipse(radius)
+        if ellipse is not None:
+            ax.plot(ellipse[0], ellipse[1], style, color="k", lw=1, label=f"{radius:.0f} sigma (Gauss-Newton)")
     ax.plot(fit.L_inf_mm, fit.k_per_day, "k+", ms=10)
     if truth is not None:
         ax.plot(truth[0], truth[1], "*", color="tab:red", ms=12, label="truth (simulated)")
-    if fit.bootstrap is not None and np.isfinite([*low, *high]).all():
-        pad = 0.1 * np.maximum(high - low, 1e-9)
-        ax.set_xlim(low[0] - pad[0], high[0] + pad[0])
-        ax.set_ylim(max(low[1] - pad[1], 0.0), high[1] + pad[1])
+    if region is not None and np.isfinite([*region.low, *region.high]).all():
+        pad = 0.1 * np.maximum(region.high - region.low, 1e-9)
+        ax.set_xlim(region.low[0] - pad[0], region.high[0] + pad[0])
+        ax.set_ylim(max(region.low[1] - pad[1], 0.0), region.high[1] + pad[1])
     ax.set_xlabel("L_inf (mm)")
     ax.set_ylabel("k (1/day)")
     ax.set_title(f"correlation {fit.correlation[0, 1]:+.2f}", fontsize=9)
