@@ -246,6 +246,7 @@ def test_cli_writes_the_table(onnx_model, tmp_path, capsys):
 
 
 def test_overlay_figure(onnx_model):
+    from fishnb.detect.compare import quality_counts
     from fishnb.plotting import plot_detections, plot_quality_confusion, plot_quality_distribution
 
     path, _ = onnx_model
@@ -253,7 +254,9 @@ def test_overlay_figure(onnx_model):
     table = detect(load_detector(path), [image])
     fig = plot_detections(image, table)
     assert len(fig.axes[0].patches) == len(table)
-    assert plot_quality_distribution(table).axes and plot_quality_confusion(np.eye(3)).axes
+    counts = quality_counts(table)
+    assert counts.to_numpy().sum() == len(table) and set(counts.columns) <= {"low", "medium", "high"}
+    assert plot_quality_distribution(counts).axes and plot_quality_confusion(np.eye(3)).axes
 
 
 def test_matching_and_quality_confusion():

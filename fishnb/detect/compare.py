@@ -207,6 +207,13 @@ class QualityConfusion:
         return self._normalised(1)
 
 
+def quality_counts(detections: pd.DataFrame, by: str = "image") -> pd.DataFrame:
+    """Detections per value of column ``by`` (rows) and predicted quality (columns, low to high, then any other)."""
+    counts = detections.groupby([by, "quality"]).size().unstack(fill_value=0)
+    order = [q for q in QUALITY_CLASSES if q in counts.columns]
+    return counts[order + sorted(set(counts.columns) - set(order))]
+
+
 def quality_confusion(pairs: pd.DataFrame) -> QualityConfusion:
     """The quality confusion of ``quality_true, quality_predicted`` pairs (:func:`quality_pairs`); other names are left out."""
     usable = pairs[pairs["quality_true"].isin(QUALITY_CLASSES) & pairs["quality_predicted"].isin(QUALITY_CLASSES)]

@@ -81,19 +81,18 @@ def plot_keypoints_zoom(image, before, after, truth=None, n: int = 6, columns: i
     return fig
 
 
-def plot_quality_distribution(detections, by: str = "image", ax=None):
-    """Stacked bars: how many detections of each predicted quality, per value of column ``by``."""
+def plot_quality_distribution(counts, ax=None):
+    """Stacked bars of :func:`fishnb.detect.compare.quality_counts`: detections of each predicted quality per group."""
     if ax is None:
         fig, ax = plt.subplots(figsize=(7, 3.2))
     fig = ax.figure
-    counts = detections.groupby([by, "quality"]).size().unstack(fill_value=0)
     bottom = np.zeros(len(counts))
     labels = [str(v) for v in counts.index]
-    for quality in [q for q in (*QUALITY_COLOURS, "unknown") if q in counts.columns]:
+    for quality in counts.columns:
         values = counts[quality].to_numpy()
         ax.bar(labels, values, bottom=bottom, color=QUALITY_COLOURS.get(quality, UNKNOWN_QUALITY_COLOUR), label=quality)
         bottom += values
-    ax.set_xlabel(by.replace("_", " "))
+    ax.set_xlabel(str(counts.index.name).replace("_", " "))
     ax.set_ylabel("detections")
     ax.tick_params(axis="x", labelrotation=30, labelsize=7)
     if len(counts):
