@@ -12,6 +12,8 @@ FORMATS = ("table", "coco", "yolo", "viame")
 
 
 def add_arguments(p) -> None:
+    from fishnb.detect.decode import CONF, IOU
+
     p.add_argument("images", nargs="+", type=Path, help="image files; give a pair's left and right image next to each other")
     p.add_argument("--model", type=Path, default=None, help=MODEL_HELP)
     p.add_argument("--out", required=True, type=Path, help="output: a CSV (or .parquet) with one row per detection, or what --format names")
@@ -20,8 +22,8 @@ def add_arguments(p) -> None:
                         "(fishnb train): coco (--out FILE.json, for CVAT's COCO Keypoints import or Label Studio), "
                         "yolo (--out DIR: dataset.yaml, images/, labels/; CVAT's Ultralytics YOLO Pose import), "
                         "viame (--out FILE.csv, for DIVE; head and tail only)")
-    p.add_argument("--conf", type=PROBABILITY, default=0.25, help="minimum detection score, in (0, 1] (default %(default)s)")
-    p.add_argument("--iou", type=PROBABILITY, default=0.7, help="NMS IoU threshold, in (0, 1] (default %(default)s)")
+    p.add_argument("--conf", type=PROBABILITY, default=CONF, help="minimum detection score, in (0, 1] (default %(default)s)")
+    p.add_argument("--iou", type=PROBABILITY, default=IOU, help="NMS IoU threshold, in (0, 1] (default %(default)s)")
     p.add_argument("--batch", type=number(1, 256, integer=True), default=2, help="images per network call (default %(default)s: one stereo pair)")
     p.add_argument("--without-quality", action="store_true", help="run a model that has no quality head (quality 'unknown')")
     add_keypoint_model_option(p)

@@ -29,6 +29,7 @@ def _keypoint_model(text: str):
 
 def add_detector_options(p) -> None:
     """The network or the oracle, its keypoint stage and score threshold, and the reprojection filter."""
+    from fishnb.detect.decode import CONF
     from fishnb.stereo.config import PipelineConfig
 
     source = p.add_mutually_exclusive_group()
@@ -36,7 +37,7 @@ def add_detector_options(p) -> None:
     source.add_argument("--oracle-noise-px", type=PIXELS, metavar="SIGMA", default=None,
                         help="instead of the network, ground-truth keypoints (truth.csv) with Gaussian noise of SIGMA px")
     add_keypoint_model_option(p)
-    p.add_argument("--conf", type=PROBABILITY, default=0.25, help="minimum detection score, in (0, 1] (default %(default)s)")
+    p.add_argument("--conf", type=PROBABILITY, default=CONF, help="minimum detection score, in (0, 1] (default %(default)s)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of the oracle's noise (default %(default)s)")
     add_fields(p, PipelineConfig, PIPELINE)
 

@@ -16,6 +16,8 @@ import numpy as np
 
 from fishnb.detect.letterbox import CORNER_OFFSET_PX, Letterbox
 
+CONF, IOU, MAX_DET = 0.25, 0.7, 300  # ultralytics' predictor defaults: score threshold, NMS IoU, detections per image
+
 
 @dataclass(frozen=True)
 class Detections:
@@ -63,7 +65,7 @@ def non_max_suppression(boxes_xyxy: np.ndarray, scores: np.ndarray, classes: np.
 
 
 def decode_image(
-    candidates: np.ndarray, letterbox: Letterbox, n_classes: int, n_keypoints: int, iou: float = 0.7, max_det: int = 300
+    candidates: np.ndarray, letterbox: Letterbox, n_classes: int, n_keypoints: int, iou: float = IOU, max_det: int = MAX_DET
 ) -> Detections:
     """NMS and mapping back of one image's candidate anchors ``(n, C)`` (rows of the transposed output)."""
     class_scores = candidates[:, 4 : 4 + n_classes]
@@ -92,9 +94,9 @@ def decode_batch(
     letterboxes: list[Letterbox],
     n_classes: int,
     n_keypoints: int,
-    conf: float = 0.25,
-    iou: float = 0.7,
-    max_det: int = 300,
+    conf: float = CONF,
+    iou: float = IOU,
+    max_det: int = MAX_DET,
 ) -> list[Detections]:
     """:func:`decode_image` for every image of a ``(B, C, A)`` output."""
     image_index, anchor_index = select_candidates(output, n_classes, conf)

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from fishnb import validate
-from fishnb.detect.decode import Detections, decode_batch
+from fishnb.detect.decode import CONF, IOU, MAX_DET, Detections, decode_batch
 from fishnb.detect.letterbox import Letterbox, fit_batch, letterbox_blob
 from fishnb.detect.model import DetectorModel, run_network
 from fishnb.detect.topdown import KeypointModel, refine_detections
@@ -70,9 +70,9 @@ def prepare_batch(model: DetectorModel, images_bgr: list[np.ndarray], rect: bool
 def detect_arrays(
     model: DetectorModel,
     images_bgr: list[np.ndarray],
-    conf: float = 0.25,
-    iou: float = 0.7,
-    max_det: int = 300,
+    conf: float = CONF,
+    iou: float = IOU,
+    max_det: int = MAX_DET,
     rect: bool = True,
     timer: StageTimer | None = None,
     keypoint_model: KeypointModel | None = None,
@@ -130,9 +130,9 @@ def detect(
     model: DetectorModel,
     images,
     names: list[str] | None = None,
-    conf: float = 0.25,
-    iou: float = 0.7,
-    max_det: int = 300,
+    conf: float = CONF,
+    iou: float = IOU,
+    max_det: int = MAX_DET,
     batch_size: int = 2,
     rect: bool = True,
     timer: StageTimer | None = None,

@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from fishnb import output
+from fishnb.detect.decode import CONF, IOU
 from fishnb.errors import FishnbInputError
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import measure_pair
@@ -132,7 +133,7 @@ class OnnxDetector:
     ``threads`` caps each network's CPU threads (default: onnxruntime's, one per core).
     """
 
-    def __init__(self, model_path=None, conf: float = 0.25, iou: float = 0.7, allow_without_quality: bool = False, keypoint_model=None, providers=None,
+    def __init__(self, model_path=None, conf: float = CONF, iou: float = IOU, allow_without_quality: bool = False, keypoint_model=None, providers=None,
                  threads: int | None = None):
         from fishnb.detect import SHIPPED_MODEL, load_detector
         from fishnb.detect.topdown import load_keypoint_model

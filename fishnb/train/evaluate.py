@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from fishnb.detect import detect
+from fishnb.detect.decode import CONF
 from fishnb.detect.compare import (
     HEAD_TAIL_MIN, QualityConfusion, box_iou, head_tail_summary, keypoint_array, match_labelled, quality_confusion, quality_labels, quality_pairs,
 )
@@ -60,7 +61,7 @@ def greedy_correct(similarity: np.ndarray, thresholds: np.ndarray) -> np.ndarray
     return correct
 
 
-def evaluate_detector(model, items: list[LabelledImage], conf: float = 0.25, batch_size: int = 2, keypoint_model=None,
+def evaluate_detector(model, items: list[LabelledImage], conf: float = CONF, batch_size: int = 2, keypoint_model=None,
                       average_precision: bool = True, progress: bool = False) -> dict:
     """The metrics of the module docstring for ``model`` on ``items`` (a flat dict, JSON-ready).
 
