@@ -25,7 +25,7 @@ from fishnb.validate import read_image
 __all__ = [
     "HEAD_TAIL_MIN", "MAX_CENTRE_PX", "QualityConfusion", "box_iou", "dataset_quality_pairs", "head_tail_summary",
     "keypoint_array", "map_to_truth", "match_boxes", "match_dataset", "match_labelled", "quality_confusion",
-    "quality_labels", "quality_pairs",
+    "quality_counts", "quality_labels", "quality_pairs",
 ]
 
 
