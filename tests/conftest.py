@@ -29,3 +29,13 @@ settings.load_profile("fishnb")
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Units of work for the worker processes (pytest-xdist's ``--dist loadgroup``): a test module goes to one worker,
+    so that its fixtures are made once; each notebook run in JupyterLab is a unit of its own (they take minutes and
+    share only the server), so that they spread over the workers."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            unit = item.nodeid if item.path.name == "test_browser.py" else item.nodeid.split("::", 1)[0]
+            item.add_marker(pytest.mark.xdist_group(unit))
