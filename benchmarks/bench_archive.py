@@ -13,6 +13,7 @@ process.  ``archive_worker_hours`` is the cost model of the README: 20 tanks
 x 52 weekly sessions x 5 min at 4 fps, measured at the 1-worker rate.
 """
 
+import os
 import resource
 import tempfile
 import time
@@ -33,10 +34,18 @@ def _archive(root: Path, recordings: int, frames: int) -> Path:
     return root
 
 
+def _warm_up(warm: Path, work: Path, detector: dict) -> None:
+    """Measure ``warm`` here: the networks loaded, the geometry compiled (on a cluster, :meth:`Client.run` calls it on every worker)."""
+    measure_archive(warm, work / f"warm-{os.getpid()}", detector, chunk_frames=1, progress=False, log=lambda line: None)
+
+
 def _rate(root: Path, warm: Path, work: Path, detector: dict, client) -> tuple[float, int]:
-    """Seconds to measure ``root`` (chunks of 4 pairs) after a warm-up on ``warm`` (one pair a chunk, so that every worker loads the networks)."""
+    """Seconds to measure ``root`` (chunks of 4 pairs) after a warm-up on ``warm`` in every process that measures."""
     work.mkdir()
-    measure_archive(warm, work / "warm", detector, client=client, chunk_frames=1, progress=False, log=lambda line: None)
+    if client is None:
+        _warm_up(warm, work, detector)
+    else:
+        client.run(_warm_up, warm, work, detector)
     start = time.perf_counter()
     rows = measure_archive(root, work / "timed", detector, client=client, chunk_frames=4, progress=False, log=lambda line: None)
     return time.perf_counter() - start, len(rows)

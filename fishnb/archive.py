@@ -41,12 +41,12 @@ from fishnb.errors import FishnbInputError
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs
 from fishnb.validate import parse_timestamp
-from fishnb.video import VIDEO_SUFFIXES, open_recording
+from fishnb.video import THREADS_VARIABLE, VIDEO_SUFFIXES, open_recording
 
 CHUNK_FRAMES = 32
 PARTITIONS = ("tank", "session")
-# Worker processes are the parallelism: one thread each for XLA, OpenMP and (through the detector spec) onnxruntime.
-WORKER_ENV = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1", "OMP_NUM_THREADS": "1"}
+# Worker processes are the parallelism: one thread each for XLA, OpenMP, video decoding and (through the detector spec) onnxruntime.
+WORKER_ENV = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1", "OMP_NUM_THREADS": "1", THREADS_VARIABLE: "1"}
 
 
 @dataclass(frozen=True)

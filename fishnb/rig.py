@@ -130,18 +130,23 @@ class StereoRig(eqx.Module):
     def with_extra(self, **values) -> "StereoRig":
         return StereoRig(self.left, self.right, self.port_left, self.port_right, Extra({**self.extra, **values}))
 
+    def geometry(self) -> "StereoRig":
+        """The rig without its file's other keys: what compiled functions take (``extra`` is static, so two rigs that
+        differ only there, e.g. the recordings of an archive, would each trace and compile them again)."""
+        return StereoRig(self.left, self.right, self.port_left, self.port_right)
+
     def project(self, p_world):
         """Exact pixels of world points in both images: ``(uv_left, uv_right, valid_left, valid_right)``."""
-        return _project_both(self, jnp.asarray(p_world, float))
+        return _project_both(self.geometry(), jnp.asarray(p_world, float))
 
     def triangulate(self, uv_left, uv_right, refine: bool = False) -> Triangulation:
         """Triangulate pixel pairs through the ports (see :func:`fishnb.geometry.triangulate`)."""
-        return _triangulate(self, jnp.asarray(uv_left, float), jnp.asarray(uv_right, float), refine)
+        return _triangulate(self.geometry(), jnp.asarray(uv_left, float), jnp.asarray(uv_right, float), refine)
 
     def epipolar_curve(self, uv_px, source: str = "left", depth_range_mm=DEPTH_RANGE_MM, n_samples: int = N_SAMPLES) -> EpipolarCurve:
         """Epipolar curves in the other image of pixels of ``source``."""
         target = "right" if source == "left" else "left"
-        return _epipolar(self, source, target, jnp.asarray(uv_px, float), tuple(depth_range_mm), n_samples)
+        return _epipolar(self.geometry(), source, target, jnp.asarray(uv_px, float), tuple(depth_range_mm), n_samples)
 
 
 @eqx.filter_jit

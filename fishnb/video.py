@@ -11,6 +11,7 @@ idea is that of Ushizaki, Okatani and Deguchi, "Video synchronization based
 on co-occurrence of appearance changes in video sequences" (ICPR 2006).
 """
 
+import os
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -24,6 +25,9 @@ from fishnb.stereo.run import StereoPair
 VIDEO_SUFFIXES = (".mp4", ".mkv", ".avi", ".mov", ".m4v", ".webm")
 ENERGY_WIDTH_PX = 160  # frames are compared at this width: motion, not sensor noise
 SYNC_SECONDS = 60.0  # the offset is estimated on the first minute of a recording
+# FFmpeg's decoding threads per video; unset or 0: FFmpeg's choice (one per core).  An archive's Dask workers set 1
+# (fishnb.archive.WORKER_ENV): each worker process is one unit of parallelism.
+THREADS_VARIABLE = "FISHNB_VIDEO_THREADS"
 
 
 @dataclass(frozen=True)
@@ -36,6 +40,15 @@ class VideoInfo:
     size: tuple[int, int]
 
 
+def _capture(path):
+    """``cv2.VideoCapture`` of ``path`` on the FFmpeg backend, with the decoding threads of :data:`THREADS_VARIABLE`."""
+    import cv2
+
+    threads = os.environ.get(THREADS_VARIABLE, "").strip()
+    parameters = [cv2.CAP_PROP_N_THREADS, int(threads)] if threads.isdigit() and int(threads) > 0 else []
+    return cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, parameters)
+
+
 def probe(path) -> VideoInfo:
     """Open ``path`` and read its frame rate, length and size; a missing or unreadable video is refused with the fix."""
     import cv2
@@ -43,7 +56,7 @@ def probe(path) -> VideoInfo:
     path = Path(path)
     if not path.is_file():
         raise FishnbInputError(f"{path}: no such video file; give the path of a recording (MP4, MKV, AVI, MOV)")
-    capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    capture = _capture(path)
     try:
         ok, frame = capture.read() if capture.isOpened() else (False, None)
         fps, frames = capture.get(cv2.CAP_PROP_FPS), int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
@@ -70,7 +83,7 @@ class _Reader:
 
         with self.lock:
             if self.capture is None:
-                self.capture = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
+                self.capture = _capture(self.path)
             if index < self.position or index - self.position > self.SEEK_AHEAD:
                 self.capture.set(cv2.CAP_PROP_POS_FRAMES, index)
                 self.position = index
@@ -206,7 +219,7 @@ def change_energy(path, max_frames: int) -> np.ndarray:
     """How much the picture changes between consecutive frames: mean |grey[i + 1] - grey[i]| at ENERGY_WIDTH_PX wide (one value per frame after the first)."""
     import cv2
 
-    capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    capture = _capture(path)
     energies, previous = [], None
     try:
         while len(energies) < max_frames:

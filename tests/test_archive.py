@@ -94,30 +94,35 @@ def _as_csv(rows, folder):
     return folder / "expected.csv"
 
 
-@pytest.mark.slow
-def test_two_dask_workers_give_the_in_process_rows(recordings, in_process, tmp_path):
-    _, rows = in_process
+@pytest.fixture(scope="module")
+def client():
+    """One local cluster of two workers for the module's Dask tests (starting one takes most of their time)."""
     with local_cluster(2, dashboard_address=":0") as client:
-        on_dask = measure_archive(recordings, tmp_path / "dask", {"threads": 1}, client=client, **SETTINGS)
+        yield client
+
+
+@pytest.mark.slow
+def test_two_dask_workers_give_the_in_process_rows(recordings, in_process, client, tmp_path):
+    _, rows = in_process
+    on_dask = measure_archive(recordings, tmp_path / "dask", {"threads": 1}, client=client, **SETTINGS)
     pd.testing.assert_frame_equal(on_dask, rows)
 
 
 @pytest.mark.slow
-def test_a_killed_worker_loses_only_its_chunk(recordings, in_process, tmp_path):
+def test_a_killed_worker_loses_only_its_chunk(recordings, in_process, client, tmp_path):
     _, rows = in_process
     out = tmp_path / "killed"
-    with local_cluster(2, dashboard_address=":0") as client:
-        pids = client.run(os.getpid)  # worker address -> process id
-        result = {}
-        run = threading.Thread(target=lambda: result.update(rows=measure_archive(recordings, out, {"threads": 1}, client=client, **SETTINGS)))
-        run.start()
-        deadline, busy = time.monotonic() + 300, []
-        while not (busy and list((out / "chunks").glob("*.parquet"))) and time.monotonic() < deadline:  # a chunk written, or being written
-            time.sleep(0.05)
-            busy = [address for address, tasks in client.processing().items() if tasks]
-        assert busy, "no chunk was being measured when the test meant to kill its worker"
-        os.kill(pids[busy[0]], signal.SIGKILL)  # mid-chunk: that chunk's rows are not written, and it runs again
-        run.join(300)
+    pids = client.run(os.getpid)  # worker address -> process id
+    result = {}
+    run = threading.Thread(target=lambda: result.update(rows=measure_archive(recordings, out, {"threads": 1}, client=client, **SETTINGS)))
+    run.start()
+    deadline, busy = time.monotonic() + 300, []
+    while not (busy and list((out / "chunks").glob("*.parquet"))) and time.monotonic() < deadline:  # a chunk written, or being written
+        time.sleep(0.05)
+        busy = [address for address, tasks in client.processing().items() if tasks]
+    assert busy, "no chunk was being measured when the test meant to kill its worker"
+    os.kill(pids[busy[0]], signal.SIGKILL)  # mid-chunk: that chunk's rows are not written, and it runs again (the nanny starts a new worker)
+    run.join(300)
     assert not run.is_alive()
     killed = result["rows"]
     assert len(list((out / "chunks").glob("*.parquet"))) == 6  # and no torn file of the killed worker's

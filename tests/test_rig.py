@@ -117,3 +117,18 @@ def test_opencv_file_without_the_stereo_keys(tmp_path):
     storage.release()
     with pytest.raises(FishnbInputError, match="no 'M1'"):
         load_rig(path)
+
+
+def test_rigs_that_differ_only_in_their_files_other_keys_share_compilations(monkeypatch):
+    """``extra`` is static in the compiled functions: each recording of an archive, with its own notes, would trace them again."""
+    import fishnb.rig
+
+    rig = rig_from_seed(3)
+    uv, right, _, _ = rig.project(np.array([[0.0, 0.0, 250.0], [20.0, 5.0, 260.0]]))
+    rig.triangulate(uv, right)  # compiled for this geometry and these shapes
+    traced = []
+    real = fishnb.rig.triangulate
+    monkeypatch.setattr(fishnb.rig, "triangulate", lambda *args, **kwargs: traced.append(1) or real(*args, **kwargs))
+    again = rig.with_extra(notes="tank 3, 2025-03-17", calibration={"rms_px": 0.3})
+    np.testing.assert_allclose(np.asarray(again.triangulate(uv, right).p_world), np.asarray(rig.triangulate(uv, right).p_world))
+    assert traced == []

@@ -125,3 +125,14 @@ def test_bad_videos_get_one_line_naming_the_file_and_the_fix(recording, tmp_path
     assert main(["measure", "--rig", str(recording / "rig.json"), "--video", str(left), "--out", str(tmp_path / "x.csv")]) == 2
     assert "--side-by-side" in capsys.readouterr().err
     assert not (tmp_path / "m.csv").exists()
+
+
+def test_the_decoding_threads_follow_fishnb_video_threads(recording, monkeypatch):
+    """An archive's Dask workers decode with one thread each (``WORKER_ENV``); unset, FFmpeg takes one per core."""
+    from fishnb.archive import WORKER_ENV
+    from fishnb.video import THREADS_VARIABLE, _capture
+
+    monkeypatch.setenv(THREADS_VARIABLE, WORKER_ENV[THREADS_VARIABLE])
+    capture = _capture(recording / "left.mkv")
+    assert capture.isOpened() and capture.get(cv2.CAP_PROP_N_THREADS) == 1
+    capture.release()

@@ -106,7 +106,7 @@ def length_bias(rig_true: StereoRig, rig_used: StereoRig, ends_world: np.ndarray
     """Length measured with ``rig_used`` minus the true length, for end points ``(..., 2, 3)`` (mm)."""
     uv_left, uv_right, _, _ = rig_true.project(ends_world)
     true = np.linalg.norm(ends_world[..., 0, :] - ends_world[..., 1, :], axis=-1)
-    return np.asarray(_lengths(rig_used, uv_left, uv_right)) - true
+    return np.asarray(_lengths(rig_used.geometry(), uv_left, uv_right)) - true
 
 
 class BiasGrid:
@@ -124,7 +124,7 @@ class BiasGrid:
 
     def bias_map(self, **errors) -> dict:
         """Length bias (mm and %) for the errors of :func:`perturbed_rig`; NaN where the fish is not seen in both images."""
-        measured = np.asarray(_lengths(perturbed_rig(self.rig, **errors), self.uv_left, self.uv_right))
+        measured = np.asarray(_lengths(perturbed_rig(self.rig, **errors).geometry(), self.uv_left, self.uv_right))
         bias = np.where(self.seen, measured - self.true_mm, np.nan)
         return {"depth_mm": self.depth_mm, "lateral": self.lateral, "bias_mm": bias, "bias_pct": 100 * bias / self.fish_length_mm, "errors": errors}
 

@@ -295,9 +295,13 @@ class DLTRig(eqx.Module):
         uv_right, ok_right = dlt_project(self.right, p_world)
         return uv_left, uv_right, ok_left, ok_right
 
+    def geometry(self) -> "DLTRig":
+        """The two views without ``extra`` (static): what compiled functions take (:meth:`fishnb.rig.StereoRig.geometry`)."""
+        return DLTRig(self.left, self.right)
+
     def triangulate(self, uv_left, uv_right, refine: bool = False) -> Triangulation:
         """Triangulate pixel pairs (see :func:`dlt_triangulate`)."""
-        return _triangulate(self, jnp.asarray(uv_left, float), jnp.asarray(uv_right, float), refine)
+        return _triangulate(self.geometry(), jnp.asarray(uv_left, float), jnp.asarray(uv_right, float), refine)
 
 
 @eqx.filter_jit

@@ -122,7 +122,7 @@ def fish_uncertainty(rig, uv_left: np.ndarray, uv_right: np.ndarray, sd_left_px:
     variances = propagation.pixel_variances(*(pad_rows(np.asarray(sd, float), size, fill=1.0) for sd in (sd_left_px, sd_right_px)))
     calibration = _calibration_of(rig)
     if calibration is None:
-        result = _exact_rig(rig, left, right, variances)
+        result = _exact_rig(rig.geometry(), left, right, variances)
     else:
         result = _uncertain_rig(*calibration, left, right, variances)
     found = np.isfinite(uv_left).all(axis=-1) & np.isfinite(uv_right).all(axis=-1)
