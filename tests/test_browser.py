@@ -18,6 +18,10 @@ pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is no
 # Share of the figure's pixels that must change when a control moves: a figure drawn again unchanged
 # differs in none, five fewer markers of the ablation plot in 0.15 %.
 MIN_CHANGED = 0.0005
+# Notebooks that take more than a minute in JupyterLab on two cores (02: 110 s, 07: 83 s, 05: 65 s): slow tests by the
+# project's rule (pyproject's markers), run by CI's second step like the others.
+SLOW = {"02_calibration", "05_filter_ablations", "07_your_own_aquarium"}
+assert SLOW <= {p.stem for p in NOTEBOOKS}, f"SLOW names notebooks that are not in notebooks/: {sorted(SLOW - {p.stem for p in NOTEBOOKS})}"
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +36,7 @@ def browser():
         yield running
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+@pytest.mark.parametrize("path", [pytest.param(p, id=p.stem, marks=[pytest.mark.slow] if p.stem in SLOW else []) for p in NOTEBOOKS])
 def test_notebook_in_jupyterlab(path, lab, browser):
     cells = widget_cells(path)
     controls = WIDGET_CONTROLS.get(path.stem, {})
