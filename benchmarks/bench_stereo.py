@@ -108,8 +108,8 @@ def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = 
     results.update({f"pipeline_{key}_{name.replace(' ', '_')}_s_per_pair": s / n_pairs for name, s in in_order.seconds.items() if name != "keypoints fish"})
     if keypoint_stage and in_order.calls.get("keypoints network"):
         fish = in_order.calls.get("keypoints fish", 0)
-        results["keypoints_fish_per_pair"] = fish / n_pairs
-        results["keypoints_ms_per_fish"] = 1e3 * (in_order.seconds["keypoints crop"] + in_order.seconds["keypoints network"]) / max(fish, 1)
+        results[f"pipeline_{key}_keypoints_fish_per_pair"] = fish / n_pairs
+        results[f"pipeline_{key}_keypoints_ms_per_fish"] = 1e3 * (in_order.seconds["keypoints crop"] + in_order.seconds["keypoints network"]) / max(fish, 1)
     return results
 
 
@@ -125,6 +125,8 @@ def run(quick: bool = False) -> dict:
     results["pipeline_non_network_share"] = default["pipeline_Kp_Qu_Di_non_network_share"]
     results["uncertainty_share_of_measure"] = default["pipeline_Kp_Qu_Di_uncertainty_share"]
     results["pipeline_pairs_per_s_without_kp"] = without["pipeline_Qu_Di_pairs_per_s"]
+    results["keypoints_fish_per_pair"] = default["pipeline_Kp_Qu_Di_keypoints_fish_per_pair"]
+    results["keypoints_ms_per_fish"] = default["pipeline_Kp_Qu_Di_keypoints_ms_per_fish"]
     if not quick:
         results.update(pipeline_speed(folders, "Qu,Te,Di"))
     return results

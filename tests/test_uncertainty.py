@@ -24,7 +24,7 @@ from fishnb.keypoints import KEYPOINTS
 from fishnb.rig import StereoRig
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import measure_pair
-from fishnb.stereo.uncertainty import detector_keypoint_sd_px, fish_uncertainty, keypoint_sd_px
+from fishnb.stereo.uncertainty import CHUNK_FISH, detector_keypoint_sd_px, fish_uncertainty, keypoint_sd_px
 from fishnb.synth.keypoints import keypoint_table, random_fish_in_view
 from fishnb.synth.rig import paper_rig
 from tests.geometry_cases import rig_from_seed
@@ -123,6 +123,24 @@ def test_keypoint_covariance_parts_add_up():
     np.testing.assert_allclose(both.length.keypoints_mm2, pixels_only.length.keypoints_mm2, rtol=1e-9)
     np.testing.assert_allclose(both.length.rig_mm2, rig_only.length.rig_mm2, rtol=1e-9)
     assert np.all(np.linalg.eigvalsh(both.keypoint_cov_mm2) > 0)
+
+
+def test_fish_in_several_chunks_get_what_each_gets_alone():
+    """Fish go through the compiled function CHUNK_FISH at a time: 2.5 chunks' worth, a missing keypoint among them,
+    give each fish what it gets on its own (its chunk, its padding and its neighbours change nothing)."""
+    rig = with_covariance(rig_from_seed(9), np.diag(SD_THETA**2))
+    n = 2 * CHUNK_FISH + CHUNK_FISH // 2
+    uv_left, uv_right, _ = fish_pixels(rig, 4, n)
+    uv_left[CHUNK_FISH + 1, 2] = np.nan
+    sd = np.random.default_rng(4).uniform(0.5, 3.0, (n, 5))
+    together = fish_uncertainty(rig, uv_left, uv_right, sd, sd)
+    assert together.keypoint_cov_mm2.shape == (n, 5, 3, 3) and together.jacobians.jac_px.shape[0] == 5 * n
+    for i in (0, CHUNK_FISH - 1, CHUNK_FISH, CHUNK_FISH + 1, n - 1):
+        alone = fish_uncertainty(rig, uv_left[i : i + 1], uv_right[i : i + 1], sd[i : i + 1], sd[i : i + 1])
+        np.testing.assert_allclose(together.keypoint_cov_mm2[i], alone.keypoint_cov_mm2[0], rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose([part[i] for part in together.length], [part[0] for part in alone.length], rtol=1e-9)
+        np.testing.assert_allclose(together.jacobians.jac_px[5 * i : 5 * i + 5], alone.jacobians.jac_px, rtol=1e-9, atol=1e-15)
+    assert np.isnan(together.keypoint_cov_mm2[CHUNK_FISH + 1, 2]).all() and np.isfinite(together.keypoint_cov_mm2[CHUNK_FISH + 1, 0]).all()
 
 
 def test_each_rig_gets_its_own_calibration_though_the_last_one_is_kept():

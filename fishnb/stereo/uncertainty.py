@@ -13,9 +13,10 @@ Both are propagated through the exact refractive triangulation by
   intrinsics); a rig without one (a synthetic truth, another tool's
   calibration) counts as exact.
 
-Fish are padded to a power of two (at least 128), so that one compilation
-serves every pair; Jacobians, covariances and length variances come from
-one compiled call.
+Fish go through one compiled function in chunks of :data:`CHUNK_FISH` (the
+last one padded), so that one compilation (about 12 s) serves every pair and
+a pair's ~10 fish cost a chunk of 16, not a padded 128 (2.4 ms instead of
+12 ms); Jacobians, covariances and length variances come from that call.
 """
 
 from functools import partial
@@ -28,7 +29,7 @@ import numpy as np
 from fishnb.calibration.covariance import point_at, rig_covariance, rig_model, rig_parameters
 from fishnb.geometry import uncertainty as propagation
 from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH
-from fishnb.padding import pad_rows, padded_size
+from fishnb.padding import pad_rows
 
 # The detector without the keypoint stage sees the image at 0.42x (2.4 image px
 # per network px), and its keypoints miss by a share of the fish's size that
@@ -40,6 +41,7 @@ from fishnb.padding import pad_rows, padded_size
 # than a Gaussian's: these are the errors of a typical keypoint, not a bound.
 DETECTOR_SD_SHARE = 0.32  # per-axis sd / box diagonal / sqrt(1 - conf)
 DETECTOR_MIN_SHARE = 0.055  # per-axis sd / box diagonal of the most confident keypoints
+CHUNK_FISH = 16  # fish per compiled call (module docstring)
 
 
 def detector_keypoint_sd_px(boxes_px: np.ndarray, keypoint_conf: np.ndarray) -> np.ndarray:
@@ -112,23 +114,29 @@ def _calibration_of(rig):
 def fish_uncertainty(rig, uv_left: np.ndarray, uv_right: np.ndarray, sd_left_px: np.ndarray, sd_right_px: np.ndarray) -> FishUncertainty:
     """:class:`FishUncertainty` of keypoint grids ``(m, k, 2)`` (NaN: missing) with per-axis pixel sds ``(m, k)``.
 
-    Fish are padded to a power of two (at least 128), so that one
-    compilation serves every pair.
+    Fish go through one compiled function in chunks of :data:`CHUNK_FISH`
+    (the last padded), so that one compilation serves every pair.
     """
     m = len(uv_left)
-    size = padded_size(m, 128)
+    size = max(CHUNK_FISH, -(-m // CHUNK_FISH) * CHUNK_FISH)
     left, right = (pad_rows(np.nan_to_num(np.asarray(uv, float)), size) for uv in (uv_left, uv_right))
-    # padded before any array operation: an eager jnp call on a new shape compiles (~0.1 s a shape)
-    variances = propagation.pixel_variances(*(pad_rows(np.asarray(sd, float), size, fill=1.0) for sd in (sd_left_px, sd_right_px)))
+    sd_left, sd_right = (pad_rows(np.asarray(sd, float), size, fill=1.0) for sd in (sd_left_px, sd_right_px))
     calibration = _calibration_of(rig)
-    if calibration is None:
-        result = _exact_rig(rig.geometry(), left, right, variances)
-    else:
-        result = _uncertain_rig(*calibration, left, right, variances)
+    geometry = rig.geometry()
+    chunks = []
+    for start in range(0, size, CHUNK_FISH):
+        part = slice(start, start + CHUNK_FISH)
+        # every array operation on chunks of one shape: an eager jnp call on a new shape compiles (~0.1 s a shape)
+        variances = propagation.pixel_variances(sd_left[part], sd_right[part])
+        if calibration is None:
+            chunks.append(_exact_rig(geometry, left[part], right[part], variances))
+        else:
+            chunks.append(_uncertain_rig(*calibration, left[part], right[part], variances))
+    joined = lambda parts: np.concatenate([np.asarray(p) for p in parts])
     found = np.isfinite(uv_left).all(axis=-1) & np.isfinite(uv_right).all(axis=-1)
-    covariance = np.where(found[..., None, None], np.asarray(result.keypoint_cov_mm2)[:m], np.nan)
-    length = propagation.LengthVariance(*(np.asarray(part)[:m] for part in result.length))
-    jacobians = propagation.PointJacobians(*(np.asarray(field)[: m * uv_left.shape[1]] for field in result.jacobians))
+    covariance = np.where(found[..., None, None], joined([c.keypoint_cov_mm2 for c in chunks])[:m], np.nan)
+    length = propagation.LengthVariance(*(joined(parts)[:m] for parts in zip(*(c.length for c in chunks))))
+    jacobians = propagation.PointJacobians(*(joined(fields)[: m * uv_left.shape[1]] for fields in zip(*(c.jacobians for c in chunks))))
     return FishUncertainty(length, covariance, jacobians)
 
 
