@@ -133,7 +133,7 @@ class StereoRig(eqx.Module):
     def geometry(self) -> "StereoRig":
         """The rig without its file's other keys: what compiled functions take (``extra`` is static, so two rigs that
         differ only there, e.g. the recordings of an archive, would each trace and compile them again)."""
-        return StereoRig(self.left, self.right, self.port_left, self.port_right)
+        return StereoRig(self.left, self.right, self.port_left, self.port_right) if self.extra else self
 
     def project(self, p_world):
         """Exact pixels of world points in both images: ``(uv_left, uv_right, valid_left, valid_right)``."""

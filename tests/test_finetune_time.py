@@ -7,6 +7,7 @@ slower while it trains.  No torch needed, no real training.
 """
 
 import math
+from types import SimpleNamespace
 
 import pytest
 
@@ -24,13 +25,15 @@ class Clock:
 
 
 class Trainer:
-    stop = False
-    epoch = 0
+    def __init__(self, hours: float):
+        self.stop, self.epoch = False, 0
+        self.args = SimpleNamespace(time=hours)  # ultralytics' time budget, over which it fits its schedule
 
 
 def _train(window: float, step: float, validation: float, steps_per_epoch: int, slower_after: float = float("inf"), factor: float = 1.0,
            dearer: float = 1.0):
-    """The simulated detector phase; returns (its end, the reserve, the true cost of what followed the stop).
+    """The simulated detector phase; returns (its end, the reserve, the true cost of what followed the stop, the trainer's
+    time budget in seconds after each epoch).
 
     The quality head and the export cost ``dearer`` times what :class:`DetectorReserve` prices them at."""
     clock = Clock()
@@ -40,7 +43,7 @@ def _train(window: float, step: float, validation: float, steps_per_epoch: int, 
     def spend(seconds):
         clock.now += seconds * (factor if clock.now - start > slower_after else 1.0)
 
-    trainer = Trainer()
+    trainer, budgets = Trainer(window / 3600), []
     while not trainer.stop:
         reserve.on_train_epoch_start(trainer)
         for _ in range(steps_per_epoch):
@@ -49,6 +52,7 @@ def _train(window: float, step: float, validation: float, steps_per_epoch: int, 
             if trainer.stop:
                 break
         reserve.on_train_epoch_end(trainer)
+        budgets.append(trainer.args.time * 3600)
         spend(validation)
         reserve.on_fit_epoch_end(trainer)
         trainer.epoch += 1
@@ -58,28 +62,31 @@ def _train(window: float, step: float, validation: float, steps_per_epoch: int, 
     step_at_imgsz = step / (BATCH * CROP**2) * IMGSZ**2
     spend(dearer * QUALITY_IMAGES * QUALITY_COST * step_at_imgsz)
     spend(dearer * EXPORT_COST * step_at_imgsz)
-    return clock.now - start, reserve, clock.now - stopped
+    return clock.now - start, reserve, clock.now - stopped, budgets
 
 
 def test_the_detector_ends_within_its_time_and_uses_most_of_it():
-    used, reserve, after = _train(window=600, step=2.0, validation=8.0, steps_per_epoch=15, dearer=1.2)
+    used, reserve, after, budgets = _train(window=600, step=2.0, validation=8.0, steps_per_epoch=15, dearer=1.2)
     assert used <= 600
+    # the schedule's span is the predicted stop, not the whole window: it has annealed when training stops
+    assert all(abs(budget - (reserve.stopped_at - 1000)) < 0.05 * 600 for budget in budgets[1:]) and budgets[-1] < 600 - after
+    assert budgets[-1] > reserve.stopped_at - 1000  # and ultralytics' own time check comes after the reserve's stop
     assert reserve.stopped_at - 1000 >= 600 - 1.3 * after - 2 * 2.0  # stopped no earlier than the slack and a step ask
     assert len(reserve.validations) == math.ceil(len(reserve.steps) / 15)  # every epoch's validation, not the final one
     assert sum(reserve.planned.values()) >= after  # the plan at the stop covered what came
 
 
 def test_a_machine_that_gets_slower_while_training_still_ends_in_time():
-    used, reserve, after = _train(window=900, step=2.0, validation=10.0, steps_per_epoch=40, slower_after=200, factor=2.0)
+    used, reserve, _, _ = _train(window=900, step=2.0, validation=10.0, steps_per_epoch=40, slower_after=200, factor=2.0)
     assert used <= 900
-    plain, _, _ = _train(window=900, step=2.0, validation=10.0, steps_per_epoch=40)
+    plain, _, _, _ = _train(window=900, step=2.0, validation=10.0, steps_per_epoch=40)
     assert reserve.stopped_at - 1000 < plain - 100  # it stopped earlier: the slower steps priced the validations again
 
 
 def test_before_the_first_validation_a_step_prices_the_reserve():
     """A window shorter than an epoch: the stop comes before any validation was measured (which costs a fifth more than priced)."""
     validation = 1.2 * VALIDATION_COST * 2.0 * VAL_CROPS / BATCH
-    used, reserve, after = _train(window=200, step=2.0, validation=validation, steps_per_epoch=500)
+    used, reserve, _, _ = _train(window=200, step=2.0, validation=validation, steps_per_epoch=500)
     assert used <= 200 and 10 < len(reserve.steps) < 500 and len(reserve.validations) == 1  # only the stopped first epoch's
 
 

@@ -61,11 +61,12 @@ def perturbed_rig(rig: StereoRig, distance_error_mm: float = 0.0, normal_error_d
     delta = np.deg2rad(normal_error_deg) * jnp.array([np.cos(azimuth), np.sin(azimuth)])
 
     def perturbed(port):
+        if port is None:  # a camera in air: no glass to be wrong about
+            return None
         water = port.n_water if n_water is None else jnp.asarray(n_water, dtype=float)
         return FlatPort(perturb_unit(port.normal, delta), port.distance + distance_error_mm, port.thickness, port.n_air, port.n_glass, water)
 
-    right = None if rig.port_right is None else perturbed(rig.port_right)
-    return StereoRig(rig.left, rig.right, perturbed(rig.port_left), right, rig.extra)
+    return StereoRig(rig.left, rig.right, perturbed(rig.port_left), perturbed(rig.port_right), rig.extra)
 
 
 def fish_grid(rig: StereoRig, depths_mm, lateral, fish_length_mm: float, direction=(1.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:

@@ -297,7 +297,7 @@ class DLTRig(eqx.Module):
 
     def geometry(self) -> "DLTRig":
         """The two views without ``extra`` (static): what compiled functions take (:meth:`fishnb.rig.StereoRig.geometry`)."""
-        return DLTRig(self.left, self.right)
+        return DLTRig(self.left, self.right) if self.extra else self
 
     def triangulate(self, uv_left, uv_right, refine: bool = False) -> Triangulation:
         """Triangulate pixel pairs (see :func:`dlt_triangulate`)."""

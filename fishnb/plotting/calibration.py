@@ -81,7 +81,7 @@ def plot_distance_search(start, refined_distance_mm: float, true_distance_mm: fl
 def plot_calibration_uncertainty(uncertainty, ax=None):
     """Standard deviation of each parameter and their correlations (a :class:`fishnb.calibration.report.Uncertainty`)."""
     names = list(uncertainty.names)
-    std = np.array([uncertainty.std[n] for n in names])
+    std = np.array(list(uncertainty.std.values()))  # in the order of names
     angular = np.array([n.startswith(("normal", "r")) and not n.startswith("rms") for n in names])
     shown = np.where(angular, np.degrees(std), std)
     fig, axes = figure_axes(ax, 1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [1, 1.1]})

@@ -146,6 +146,8 @@ class DetectorReserve:
     training step per pixel (:data:`QUALITY_COST` per graded image, :data:`EXPORT_COST`, at the inference size).
     Training stops at the first step after which one more step and the reserve (times :data:`RESERVE_SLACK`)
     would pass ``end``.
+    After each epoch the trainer's time (``args.time``, the span ultralytics fits its epochs and its learning-rate
+    schedule to) becomes the predicted stop, so that the schedule has annealed when the reserve stops training.
     ``clock`` is the wall clock (a test gives a fake one); the methods ``on_*`` are ultralytics trainer callbacks.
     """
 
@@ -156,7 +158,7 @@ class DetectorReserve:
         self.validations: list[tuple[float, float]] = []  # seconds, and the step's seconds then
         self.stopped_at: float | None = None
         self.planned: dict | None = None  # the reserve's parts when training stopped
-        self._mark = self._epoch_end = None
+        self._started = self._mark = self._epoch_end = None
 
     def step_seconds(self) -> float:
         return float(np.mean(self.steps[-STEPS_AVERAGED:]))
@@ -175,19 +177,29 @@ class DetectorReserve:
     def seconds(self) -> float:
         return RESERVE_SLACK * sum(self.parts().values())
 
+    def plan(self) -> dict:
+        """The reserve's parts with the slack, as the summary gives them."""
+        return {key: RESERVE_SLACK * value for key, value in self.parts().items()}
+
     def on_train_epoch_start(self, trainer=None) -> None:
         self._mark = self.clock()
+        if self._started is None:
+            self._started = self._mark
 
     def on_train_batch_end(self, trainer) -> None:
         now = self.clock()
         self.steps.append(now - self._mark)
         self._mark = now
         if self.stopped_at is None and now + self.step_seconds() + self.seconds() > self.end:
-            self.stopped_at, self.planned = now, {key: RESERVE_SLACK * value for key, value in self.parts().items()}
+            self.stopped_at, self.planned = now, self.plan()
         trainer.stop |= self.stopped_at is not None  # the epoch ends here: validated and saved
 
-    def on_train_epoch_end(self, trainer=None) -> None:
+    def on_train_epoch_end(self, trainer) -> None:
         self._epoch_end = self.clock()
+        if self.steps:  # ultralytics re-fits its epochs and schedule to args.time after this epoch's validation
+            stop = max(self.end - self.seconds() - self.step_seconds(), self._epoch_end)
+            # two steps later than the predicted stop: ultralytics checks its time before this reserve, and the reserve decides
+            trainer.args.time = (stop + 2 * self.step_seconds() - self._started) / 3600
 
     def on_fit_epoch_end(self, trainer=None) -> None:
         if self._epoch_end is not None:  # not after ultralytics' final validation, which calls it too
@@ -343,9 +355,10 @@ def _detector(crops: Path, train_images, work: Path, settings: TrainSettings, in
     budget.show("detector, export")
     export_onnx(best, work / "quality_head.pt", work / "detector.onnx", settings.imgsz, {"fishnb_version": __version__, "init": settings.init})
     done = time.monotonic()
-    stopped = reserve.stopped_at or validated  # ultralytics' own stop (its time, or the epochs) validates after it
-    planned = reserve.planned or {key: None for key in ("validations", "quality_head", "export")}
-    training = None if reserve.planned is None else max(reserve.end - sum(reserve.planned.values()) - trained, 0.0)  # what the reserve left it
+    stopped = validated if reserve.stopped_at is None else reserve.stopped_at  # ultralytics' own stop (its time, or the epochs) validates after it
+    # the plan at the stop; where ultralytics stopped first (its epochs, fitted to the predicted stop, ran out), the plan then
+    planned = reserve.planned or (reserve.plan() if reserve.steps else dict.fromkeys(("validations", "quality_head", "export")))
+    training = None if planned["export"] is None else max(reserve.end - sum(planned.values()) - trained, 0.0)  # what the reserve left it
     phases = [_phase("detector, starting weights", None, trained - start), _phase("detector, training", training, stopped - trained),
               _phase("detector, last validations", planned["validations"], validated - stopped),
               _phase("detector, quality head", planned["quality_head"], exported - validated), _phase("detector, export", planned["export"], done - exported)]
