@@ -2,10 +2,12 @@
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pytest
 
 from fishnb.detect.decode import Detections
+from fishnb.detect.letterbox import PAD_VALUE
 from fishnb.detect.topdown import (CROP_SIZE, KeypointModel, axis_angles, crop_transforms, cut_crops, fit_box_margins, keypoint_boxes, pyramid_level,
                                    refine_detections, to_image_px)
 from fishnb.keypoints import KEYPOINTS
@@ -73,6 +75,33 @@ def test_large_fish_are_cut_from_a_pyramid_level_without_moving():
     crop = cut_crops(image, transform)[0].astype(float)
     centre = to_image_px(np.array([[[96.0, 40.0]]]), transform)[0, 0]
     assert abs(crop[40, 96, 0] - 0.1 * centre[0]) < 1.5 and abs(crop[40, 96, 1] - 0.1 * centre[1]) < 1.5
+
+
+def _crops_from_whole_pyramid(image, transforms):
+    """What :func:`cut_crops` must give: each crop sampled from its level of the whole image's Gaussian pyramid."""
+    width, height = CROP_SIZE
+    levels = pyramid_level(transforms)
+    pyramid = [image]
+    for _ in range(int(levels.max())):
+        pyramid.append(cv2.pyrDown(pyramid[-1]))
+    return np.stack([cv2.warpAffine(pyramid[level], transform / 2**level, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_VALUE,) * 3) for transform, level in zip(transforms, levels)])
+
+
+@pytest.mark.parametrize("fish", [3, 40])  # a few fish: each from its window's pyramid; many: the whole image's, once
+def test_crops_from_windows_are_those_of_the_whole_pyramid(fish):
+    rng = np.random.default_rng(fish)
+    height, width = 1024, 1224
+    image = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)  # noise: any misplaced window shows
+    centres = rng.uniform([-60, -60], [width + 60, height + 60], (fish, 2))  # some fish cut by the image's edges
+    length = np.r_[150.0, 450.0, 900.0, rng.uniform(60, 700, fish - 3)]  # levels 0, 1, 2, then any
+    size = length[:, None] * [1.0, 0.4]
+    transforms = crop_transforms(np.concatenate([centres - size / 2, centres + size / 2], axis=1), rng.uniform(-np.pi / 2, np.pi / 2, fish))
+    assert set(pyramid_level(transforms)[:3]) == {0, 1, 2}
+    crops, expected = cut_crops(image, transforms).astype(int), _crops_from_whole_pyramid(image, transforms).astype(int)
+    # OpenCV's warp rounds its float32 source coordinates: a window's smaller coordinates move a rare pixel by one level
+    assert np.abs(crops - expected).max() <= 1
+    assert (crops != expected).mean() < 1e-3
 
 
 def test_crops_outside_the_image_are_grey():

@@ -147,18 +147,59 @@ def pyramid_level(transforms: np.ndarray) -> np.ndarray:
     return np.floor(np.log2(np.maximum(scale, 1.0))).astype(int)
 
 
+WINDOW_PAD = 2  # pixels of a pyramid level kept around a crop's footprint, beyond the reach of pyrDown's border rows
+
+
 def cut_crops(image: np.ndarray, transforms: np.ndarray, crop_size=CROP_SIZE) -> np.ndarray:
-    """``(n, H, W, C)`` crops of ``image`` (any number of channels, uint8) under ``transforms`` (crop -> image)."""
+    """``(n, H, W, C)`` crops of ``image`` (any number of channels, uint8) under ``transforms`` (crop -> image).
+
+    A crop of a pyramid level is cut from that level of the window it
+    samples (:func:`pyramid_window`), not of the whole image: a few fish cost a
+    few small pyrDowns instead of the image's (the same pixels; where the
+    windows together outgrow the image, its whole pyramid is built once).
+    """
     width, height = crop_size
     levels = pyramid_level(transforms)
+    windows = [pyramid_window(image.shape[:2], transform, crop_size, level) for transform, level in zip(transforms, levels)]
+    whole = sum((w[1] - w[0]) * (w[3] - w[2]) for w, level in zip(windows, levels) if level) > image.shape[0] * image.shape[1]
     pyramid = [image]
-    for _ in range(int(levels.max(initial=0))):
+    for _ in range(int(levels.max(initial=0)) if whole else 0):
         pyramid.append(cv2.pyrDown(pyramid[-1]))
     crops = np.empty((len(transforms), height, width, *image.shape[2:]), dtype=image.dtype)
-    for i, (transform, level) in enumerate(zip(transforms, levels)):
-        cv2.warpAffine(pyramid[level], transform / 2**level, (width, height), dst=crops[i], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+    for i, (transform, level, (x0, x1, y0, y1)) in enumerate(zip(transforms, levels, windows)):
+        if whole or not level:
+            source, origin = pyramid[level], (0, 0)
+        elif x1 <= x0 or y1 <= y0:  # the crop lies outside the image
+            crops[i] = PAD_VALUE
+            continue
+        else:
+            source, origin = image[y0:y1, x0:x1], (x0 >> level, y0 >> level)
+            for _ in range(level):
+                source = cv2.pyrDown(source)
+        shifted = transform / 2**level
+        shifted[:, 2] -= origin
+        cv2.warpAffine(source, shifted, (width, height), dst=crops[i], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                        borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_VALUE,) * 4)
     return crops
+
+
+def pyramid_window(image_shape: tuple[int, int], transform: np.ndarray, crop_size, level: int) -> tuple[int, int, int, int]:
+    """``(x0, x1, y0, y1)``: the image window whose pyramid ``level`` holds all that a crop under ``transform`` samples.
+
+    The crop's footprint (its corners one pixel out, for bilinear sampling) at
+    that level, grown by :data:`WINDOW_PAD`, with its origin on the level's
+    grid (a multiple of ``2^level``) so that the window's pyramid is the
+    image's, cut; clipped to the image (empty when the crop misses it).
+    """
+    width, height = crop_size
+    corners = np.array([[-1.0, -1.0], [width, -1.0], [-1.0, height], [width, height]])
+    footprint = (corners @ transform[:, :2].T + transform[:, 2]) / 2**level
+    low = np.floor(footprint.min(axis=0)).astype(int) - WINDOW_PAD
+    high = np.ceil(footprint.max(axis=0)).astype(int) + WINDOW_PAD + 1
+    image_height, image_width = image_shape
+    x0, y0 = (max(int(v), 0) << level for v in low)
+    x1, y1 = min(int(high[0]) << level, image_width), min(int(high[1]) << level, image_height)
+    return x0, x1, y0, y1
 
 
 def to_image_px(points_crop: np.ndarray, transforms: np.ndarray) -> np.ndarray:

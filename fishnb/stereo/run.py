@@ -118,7 +118,8 @@ def read_pair_images(pair: StereoPair, rig) -> tuple[np.ndarray, np.ndarray]:
                 f"{camera.size[0]}x{camera.size[1]}; use the rig calibrated for these images (or the original, unresized images)"
             )
         images.append(image)
-    if np.array_equal(images[0], images[1]):
+    # every 97th row first: two cameras' pictures differ there already, so only a copy pays for the whole comparison
+    if np.array_equal(images[0][::97], images[1][::97]) and np.array_equal(images[0], images[1]):
         raise FishnbInputError(f"{pair.right}: the same picture as the left image {pair.left}; give the right camera's image")
     return images[0], images[1]
 
