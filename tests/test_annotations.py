@@ -6,7 +6,9 @@ file back, and every malformed entry must be refused naming the file, the
 entry and the field.  No torch needed.
 """
 
+import csv
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -279,6 +281,70 @@ def test_malformed_deeplabcut_files_are_refused(tmp_path, text, message):
     assert str(path) in str(caught.value)
 
 
+# ---------------------------------------------------------------- VIAME / DIVE
+
+VIAME_HEADER = ("# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier,4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),"
+                "8: Detection or Length Confidence,9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs or Attributes\n")
+# The keypoint fields as DIVE's parser matches them (decimal numbers, no exponent).
+DIVE_KEYPOINT = re.compile(r"^\(kp\) (\S+) (-?[0-9]+\.*-?[0-9]*) (-?[0-9]+\.*-?[0-9]*)$")
+
+
+def test_viame_round_trip_keeps_all_five_keypoints(tmp_path, labelled):
+    """Every keypoint, hidden ones and missing ones, boxes and quality back exactly; numbers written as DIVE parses them."""
+    path = write_viame_detections(labelled, tmp_path / "pics" / "pre.csv")
+    back = read_annotations(path)
+    assert back.kind == "viame" and annotation_kind(path) == "viame" and back.notes == []
+    assert [item.image for item in back.images] == [item.image for item in labelled[:2]]  # found beside the CSV
+    _assert_same(labelled[:2], back.images, atol=0, scores=False)  # a person's fish come back with score 1
+    rows = list(csv.reader(path.read_text().splitlines()))[1:]
+    assert [cell.split()[1] for cell in rows[0] if cell.startswith("(kp)")] == ["head", "eye", "ventral_fin", "tail"]  # dorsal fin missing
+    assert all(DIVE_KEYPOINT.match(cell) for row in rows for cell in row if cell.startswith("(kp)"))
+
+
+def test_dive_export_with_head_and_tail_only(tmp_path):
+    """What DIVE exports after a correction: integer boxes, head and tail, its metadata row and its own attributes."""
+    _image(tmp_path / "frames" / "f1.png", (100, 80))
+    _image(tmp_path / "frames" / "f2.png", (100, 80))
+    path = tmp_path / "corrected.csv"
+    path.write_text(VIAME_HEADER + '# metadata,"exported_by: ""dive:python"""\n'
+                    "1,f1.png,0,10,20,60,40,1,-1,fish,1,(atr) quality medium,(trk-atr) tank 3,(kp) head 12 30,(kp) tail 58 31\n"
+                    "2,f2.png,1,0,0,0,0,0.5,-1,fish,0.5,(kp) tail 40 41,(kp) fin 20 20\n")
+    back = read_annotations(path, images=tmp_path / "frames")
+    first, second = back.images
+    np.testing.assert_allclose(first.boxes_px, [[10, 20, 60, 40]])
+    np.testing.assert_allclose(first.keypoints_px[0], [[12, 30]] + [[np.nan, np.nan]] * 3 + [[58, 31]])
+    assert first.visibility.tolist() == [[2, 0, 0, 0, 2]] and first.quality.tolist() == [1] and first.score.tolist() == [1.0]
+    assert second.visibility.tolist() == [[0, 0, 0, 0, 2]] and second.quality.tolist() == [-1] and second.score.tolist() == [0.5]
+    assert any("no eye, dorsal_fin, ventral_fin in the file" in note for note in back.notes)
+    assert any("left out (not fishnb's): fin" in note for note in back.notes) and any("no box" in note for note in back.notes)
+    mapped = read_annotations(path, parse_keypoint_map("dorsal_fin=fin"), images=tmp_path / "frames")
+    np.testing.assert_allclose(mapped.images[1].keypoints_px[0, 2], [20, 20])
+
+
+VIAME_ROW = "1,a.png,0,1,1,10,10,0.9,-1,fish,0.9,(kp) head 2 5,(kp) tail 9 5"
+
+
+@pytest.mark.parametrize("row, message", [
+    (VIAME_ROW.replace("a.png", ""), r"line 2, column 2 \(image\): empty"),
+    (VIAME_ROW.replace("a.png", "b.png"), r"line 2, column 2 \(image\): image 'b.png' not found"),
+    (VIAME_ROW.replace(",0.9,-1", ",high,-1"), r"line 2, column 8 \(confidence\): 'high' is not a number"),
+    (VIAME_ROW.replace("(kp) tail 9 5", "(kp) tail 9"), r"line 2, column 13: '\(kp\) tail 9' is not '\(kp\) NAME X Y'"),
+    (VIAME_ROW + ",(atr) quality superb", r"line 2, field '\(atr\) quality': quality 'superb' is not one of low, medium, high"),
+    (VIAME_ROW + ",(atr) hidden_keypoints eye", r"line 2, field '\(atr\) hidden_keypoints': 'eye' is no keypoint of the row"),
+    (VIAME_ROW.replace(",1,1,10,10,", ",1,1,,10,"), r"line 2, columns 4-7 \(box\): give all four"),
+    (VIAME_ROW.replace(",1,1,10,10,", ",10,1,1,10,"), r"line 2, columns 4-7 \(box\): the bottom-right corner \(1, 10\) lies left of"),
+    ("1,a.png,0,,,,,0.9,-1,fish,0.9,(kp) fin 2 5", r"line 2: neither a box \(columns 4-7\) nor a keypoint"),
+    ("1,a.png,0,1,1,10,10", r"line 2: 7 fields; a VIAME CSV row has at least 9"),
+])
+def test_malformed_viame_rows_are_refused(tmp_path, row, message):
+    _image(tmp_path / "a.png")
+    path = tmp_path / "bad.csv"
+    path.write_text(VIAME_HEADER + row + "\n")
+    with pytest.raises(FishnbInputError, match=message) as caught:
+        read_annotations(path)
+    assert str(path) in str(caught.value)
+
+
 # ---------------------------------------------------------------- quality sidecars
 
 
@@ -400,13 +466,13 @@ def test_prelabels_round_trip_through_every_format(tmp_path):
     _assert_same(labelled, read_annotations(write_coco(labelled, tmp_path / "new" / "pre.json")).images)
     write_yolo(labelled, tmp_path / "yolo")
     _assert_same(labelled, read_annotations(tmp_path / "yolo").images, atol=1e-6, scores=False)
-    viame = read_viame(write_viame_detections(labelled, tmp_path / "pre.csv"))
-    assert viame["image"].tolist() == ["a.png", "b.png"] and viame["frame"].tolist() == [0, 1] and viame["track"].tolist() == [1, 2]
-    np.testing.assert_allclose(viame[["tl_x", "tl_y", "br_x", "br_y"]].to_numpy(), table[["x1", "y1", "x2", "y2"]].to_numpy(), atol=1e-3)
-    np.testing.assert_allclose(viame[["head_u", "head_v", "tail_u", "tail_v"]].to_numpy(),
-                               table[["mouth_u", "mouth_v", "caudal_fin_u", "caudal_fin_v"]].to_numpy(), atol=1e-3)
-    np.testing.assert_allclose(viame["confidence"], table["score"], atol=1e-4)
-    assert viame["attributes"].tolist() == [{"quality": "high"}, {}]
+    path = write_viame_detections(labelled, tmp_path / "pre.csv")
+    back = read_annotations(path)
+    assert back.kind == "viame" and back.notes == []
+    _assert_same(labelled[:2], back.images, atol=0)  # exactly; the image without fish has no row in a VIAME CSV
+    viame = read_viame(path)
+    assert viame["image"].tolist() == ["new/a.png", "new/b.png"] and viame["frame"].tolist() == [0, 1] and viame["track"].tolist() == [1, 2]
+    assert viame["attributes"].tolist() == [{"quality": "high", "hidden_keypoints": "dorsal_fin"}, {"hidden_keypoints": "dorsal_fin"}]
 
 
 @pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason="no sample images")

@@ -21,7 +21,7 @@ def add_arguments(p) -> None:
                    help="table: one row per detection (default); pre-labels to correct in an annotation tool and train on again "
                         "(fishnb train): coco (--out FILE.json, for CVAT's COCO Keypoints import or Label Studio), "
                         "yolo (--out DIR: dataset.yaml, images/, labels/; CVAT's Ultralytics YOLO Pose import), "
-                        "viame (--out FILE.csv, for DIVE; head and tail only)")
+                        "viame (--out FILE.csv, for DIVE: box, all five keypoints, quality)")
     p.add_argument("--conf", type=PROBABILITY, default=CONF, help="minimum detection score, in (0, 1] (default %(default)s)")
     p.add_argument("--iou", type=PROBABILITY, default=IOU, help="NMS IoU threshold, in (0, 1] (default %(default)s)")
     p.add_argument("--batch", type=number(1, 256, integer=True), default=2, help="images per network call (default %(default)s: one stereo pair)")

@@ -13,8 +13,8 @@ DESCRIPTION = """Fine-tune fishnb's detector and its keypoint stage on your own 
 The loop:
   1. label a few hundred images in a tool you know: CVAT (export "COCO Keypoints 1.0"
      or "Ultralytics YOLO Pose"), Label Studio (through a COCO keypoints converter),
-     DeepLabCut (labeled-data/*/CollectedData_*.csv); keypoints named mouth, eye,
-     dorsal_fin, ventral_fin, caudal_fin, or mapped with --keypoint-map;
+     DeepLabCut (labeled-data/*/CollectedData_*.csv), DIVE (a VIAME CSV); keypoints
+     named mouth, eye, dorsal_fin, ventral_fin, caudal_fin, or mapped with --keypoint-map;
   2. fishnb train ANNOTATIONS --out run1            (from the shipped models)
   3. pre-label new images with it:
      fishnb detect --model run1/model new/*.jpg --format coco --out new/prelabels.json
@@ -23,11 +23,12 @@ The loop:
      fishnb train ANNOTATIONS new/corrected.json --out run2 --init run1/model
 
 Annotations are recognised by content: a COCO keypoints JSON, a YOLO-pose folder
-(dataset.yaml, images/, labels/), a DeepLabCut CollectedData CSV or a fishnb dataset
-folder. Keypoints a file lacks are missing, not zero; a quality class per fish
-(COCO attribute "quality": low, medium, high; YOLO: fishnb's .quality sidecars; COCO
-and DeepLabCut: a CSV NAME.quality.csv beside the file or --quality, columns image,
-fish, quality) is optional: without it the quality stage is skipped. Images of any
+(dataset.yaml, images/, labels/), a DeepLabCut CollectedData CSV, a VIAME / DIVE CSV
+or a fishnb dataset folder. Keypoints a file lacks are missing, not zero; a quality
+class per fish (COCO attribute "quality", VIAME "(atr) quality": low, medium, high;
+YOLO: fishnb's .quality sidecars; COCO, DeepLabCut and VIAME: a CSV NAME.quality.csv
+beside the file or --quality, columns image, fish, quality) is optional: without it
+the quality stage is skipped. Images of any
 size, grey or colour, and images without fish are fine.
 
 --minutes is the wall-clock budget of the training (the held-out evaluation comes on
@@ -75,15 +76,15 @@ def add_arguments(p) -> None:
     from fishnb.train.finetune import TrainSettings
 
     p.add_argument("annotations", nargs="+", type=Path, metavar="ANNOTATIONS",
-                   help="COCO keypoints JSON, YOLO-pose folder, DeepLabCut CollectedData CSV or fishnb dataset folder")
+                   help="COCO keypoints JSON, YOLO-pose folder, DeepLabCut CollectedData CSV, VIAME / DIVE CSV or fishnb dataset folder")
     p.add_argument("--out", required=True, type=Path, help="run folder; the model goes to OUT/model")
     p.add_argument("--val", nargs="+", type=Path, metavar="ANNOTATIONS", help="held-out annotations (default: --val-share of the training image files)")
     add_fields(p, TrainSettings, HELD_OUT)
-    p.add_argument("--images", type=Path, metavar="DIR", help="folder that holds the images a COCO or DeepLabCut file names (default: found beside it)")
+    p.add_argument("--images", type=Path, metavar="DIR", help="folder that holds the images a COCO, DeepLabCut or VIAME file names (default: found beside it)")
     p.add_argument("--keypoint-map", type=_keypoint_map, default={}, metavar="FISHNB=THEIRS,...",
                    help="keypoints named otherwise in your files, e.g. dorsal_fin=backfin,caudal_fin=tail")
     p.add_argument("--quality", type=Path, metavar="CSV",
-                   help="quality sidecar (columns image, fish, quality) of the one COCO or DeepLabCut ANNOTATIONS file "
+                   help="quality sidecar (columns image, fish, quality) of the one COCO, DeepLabCut or VIAME ANNOTATIONS file "
                         "(default: NAME.quality.csv beside each file, where there is one)")
     add_fields(p, TrainSettings, SETTINGS)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

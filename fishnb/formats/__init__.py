@@ -33,7 +33,14 @@ from fishnb.formats.stereomorph import (
     save_stereomorph_calibration,
     write_stereomorph_shapes,
 )
-from fishnb.formats.viame import read_viame, read_viame_stereo, viame_keypoints, write_viame, write_viame_detections
+from fishnb.formats.viame import (
+    read_viame,
+    read_viame_annotations,
+    read_viame_stereo,
+    viame_keypoints,
+    write_viame,
+    write_viame_detections,
+)
 from fishnb.formats.yolo import read_yolo, write_yolo
 
 __all__ = [
@@ -59,6 +66,7 @@ __all__ = [
     "read_stereo_keypoints",
     "read_stereomorph_shapes",
     "read_viame",
+    "read_viame_annotations",
     "read_viame_stereo",
     "read_yolo",
     "save_opencv",

@@ -12,7 +12,8 @@ all in fishnb's pixel convention (0 = the centre of the first pixel).
   ``labels/``), fishnb's synthetic layout among them:
   :mod:`fishnb.formats.yolo`;
 - a DeepLabCut ``CollectedData_*.csv`` (one animal or several):
-  :mod:`fishnb.formats.deeplabcut`.
+  :mod:`fishnb.formats.deeplabcut`;
+- a VIAME / DIVE CSV (one camera): :mod:`fishnb.formats.viame`.
 
 Keypoints map to fishnb's by name (case, spaces and hyphens do not count);
 others by a map ``{fishnb: theirs}`` (``--keypoint-map
@@ -22,8 +23,9 @@ around its keypoints.  Every malformed entry is refused with the file, the
 entry and the field.
 
 A quality class per fish is optional.  COCO gives it as the attribute
-``quality``, fishnb's YOLO folders in ``.quality`` files; for COCO and
-DeepLabCut files (DeepLabCut has no place for it) a quality sidecar
+``quality``, VIAME as ``(atr) quality``, fishnb's YOLO folders in
+``.quality`` files; for COCO, DeepLabCut and VIAME files (DeepLabCut has no
+place for it) a quality sidecar
 (:func:`read_quality_sidecar`) is a CSV beside the file, ``NAME.quality.csv``
 (``labels.json`` -> ``labels.quality.csv``), or named with ``--quality``::
 
@@ -32,7 +34,7 @@ DeepLabCut files (DeepLabCut has no place for it) a quality sidecar
     tank/0001.jpg,2,low
 
 ``image`` as the annotation file names it (COCO ``file_name``, DeepLabCut's
-frame path), or its file name alone where that is unique; ``fish`` the
+frame path, VIAME's column 2), or its file name alone where that is unique; ``fish`` the
 fish's number in that image, from 1, in the file's order (COCO: its
 annotations of that image; DeepLabCut: its individuals labelled in that
 frame), or a DeepLabCut individual's name; ``quality`` ``low``, ``medium``,
@@ -42,6 +44,7 @@ frame), or a DeepLabCut individual's name; ``quality`` ``low``, ``medium``,
 
 import csv
 import json
+import os
 import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -59,6 +62,7 @@ ANNOTATION_KINDS = {
     "yolo": "ultralytics YOLO-pose folder",
     "fishnb": "fishnb dataset folder",
     "deeplabcut": "DeepLabCut CollectedData CSV",
+    "viame": "VIAME / DIVE CSV",
 }
 
 
@@ -243,6 +247,11 @@ def find_image(name: str, folders: list[Path], where: str) -> Path:
             return path
     looked = ", ".join(dict.fromkeys(str(folder) for folder in folders))
     raise FishnbInputError(f"{where}: image {name!r} not found in {looked}; give the folder that holds the images with --images DIR")
+
+
+def relative_name(image: Path, folder: Path) -> str:
+    """How an annotation file in ``folder`` names ``image``: its path relative to the folder, with ``/``."""
+    return Path(os.path.relpath(Path(image).resolve(), Path(folder).resolve())).as_posix()
 
 
 # ---------------------------------------------------------------- predictions

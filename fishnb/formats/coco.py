@@ -21,7 +21,6 @@ folder beside it (CVAT's export puts the JSON in ``annotations/``) and
 """
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ from fishnb.formats.annotations import (
     keypoint_notes,
     labelled_image,
     quality_index,
+    relative_name,
     with_quality_sidecar,
 )
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
@@ -175,8 +175,7 @@ def coco_document(images: list[LabelledImage], folder: Path) -> dict:
                 "images": [], "annotations": [],
                 "categories": [{"id": 1, "name": "fish", "supercategory": "fish", "keypoints": list(KEYPOINTS), "skeleton": SKELETON}]}
     for image_id, item in enumerate(images, 1):
-        name = Path(os.path.relpath(Path(item.image).resolve(), folder.resolve())).as_posix()
-        document["images"].append({"id": image_id, "file_name": name, "width": int(item.size[0]), "height": int(item.size[1])})
+        document["images"].append({"id": image_id, "file_name": relative_name(item.image, folder), "width": int(item.size[0]), "height": int(item.size[1])})
         for n in range(len(item)):
             x1, y1, x2, y2 = (float(v) for v in item.boxes_px[n])
             keypoints = []

@@ -7,8 +7,8 @@ with ``cal.coeff``), MATLAB (a ``.mat`` file, or JSON with
 keypoint, u_left, ...``), EventMeasure point pairs (``Lx, Ly, Rx, Ry``), a
 StereoMorph shapes folder (two view subfolders) or a VIAME stereo folder
 (two CSVs).  Annotation sets (:func:`read_annotations`): COCO keypoints
-JSON, a DeepLabCut CSV, a YOLO-pose folder or a fishnb dataset.  File names
-and suffixes are not trusted; the first bytes decide.
+JSON, a DeepLabCut CSV, a VIAME / DIVE CSV, a YOLO-pose folder or a fishnb
+dataset.  File names and suffixes are not trusted; the first bytes decide.
 """
 
 import json
@@ -23,7 +23,7 @@ from fishnb.formats.matlab import load_matlab
 from fishnb.formats.opencv import load_opencv
 from fishnb.formats.rig_file import load_rig
 from fishnb.formats.stereomorph import DEFAULT_LANDMARKS, load_stereomorph_calibration, read_stereomorph_shapes
-from fishnb.formats.viame import read_viame_stereo
+from fishnb.formats.viame import is_viame_csv, read_viame_annotations, read_viame_stereo
 from fishnb.formats.yolo import is_fishnb_dataset, read_yolo, yolo_yaml
 from fishnb.lengths import check_keypoints, read_keypoints
 from fishnb.rig import StereoRig
@@ -138,7 +138,7 @@ def keypoints_kind(path: str | Path) -> str:
         return "fishnb"
     if {"Lx", "Ly", "Rx", "Ry"} <= cells:
         return "eventmeasure"
-    if text.startswith("#") or (cells and text.split(",", 1)[0].strip().isdigit()):
+    if is_viame_csv(text):
         raise FishnbInputError(f"{path}: a VIAME CSV holds one camera; give the folder that holds the left and right CSVs")
     raise FishnbInputError(
         f"{path}: not a keypoint table fishnb recognises; expected the header fish,keypoint,u_left,v_left,u_right,v_right "
@@ -169,7 +169,7 @@ def read_stereo_keypoints(path: str | Path, landmarks=DEFAULT_LANDMARKS):
 
 
 def annotation_kind(path: str | Path) -> str:
-    """``"coco"``, ``"yolo"``, ``"fishnb"`` or ``"deeplabcut"`` from the content; an error says what was found instead."""
+    """``"coco"``, ``"yolo"``, ``"fishnb"``, ``"deeplabcut"`` or ``"viame"`` from the content; an error says what was found instead."""
     path = Path(path)
     if path.is_dir():
         if is_fishnb_dataset(path):
@@ -186,10 +186,13 @@ def annotation_kind(path: str | Path) -> str:
         return "coco"
     if head.split(",", 1)[0].strip().strip('"').lower() == "scorer":
         return "deeplabcut"
+    if is_viame_csv(head):
+        return "viame"
     if path.suffix.lower() in (".yaml", ".yml"):
         return "fishnb" if path.parent.joinpath("meta.json").is_file() else "yolo"
     raise FishnbInputError(f"{path}: not an annotation file fishnb recognises; expected a COCO keypoints JSON, a DeepLabCut "
-                           "CollectedData CSV (first cell 'scorer') or a YOLO-pose folder (dataset.yaml, images/, labels/)")
+                           "CollectedData CSV (first cell 'scorer'), a VIAME / DIVE CSV (track id, image, frame, box, ...) "
+                           "or a YOLO-pose folder (dataset.yaml, images/, labels/)")
 
 
 def read_annotations(path: str | Path, keypoint_map: dict[str, str] | None = None, images: str | Path | None = None,
@@ -198,19 +201,20 @@ def read_annotations(path: str | Path, keypoint_map: dict[str, str] | None = Non
 
     ``keypoint_map`` (fishnb name -> theirs, :func:`fishnb.formats.annotations.parse_keypoint_map`)
     names keypoints that differ from fishnb's; ``images`` is a folder to
-    look for the image files in (COCO and DeepLabCut name them relative to
-    somewhere else).  ``quality``: a quality sidecar CSV for a COCO or
-    DeepLabCut file (default: ``NAME.quality.csv`` beside it, where there is
-    one; :func:`fishnb.formats.annotations.read_quality_sidecar`).
+    look for the image files in (COCO, DeepLabCut and VIAME name them
+    relative to somewhere else).  ``quality``: a quality sidecar CSV for a
+    COCO, DeepLabCut or VIAME file (default: ``NAME.quality.csv`` beside it,
+    where there is one; :func:`fishnb.formats.annotations.read_quality_sidecar`).
     """
     path, keypoint_map = Path(path), keypoint_map or {}
     kind = annotation_kind(path)
     folders = [Path(images)] if images is not None else []
-    if kind in ("coco", "deeplabcut"):
+    readers = {"coco": read_coco, "deeplabcut": read_deeplabcut, "viame": read_viame_annotations}
+    if kind in readers:
         beside = quality_sidecar_path(path)
         sidecar = read_quality_sidecar(quality) if quality is not None else read_quality_sidecar(beside) if beside.is_file() else None
-        return (read_coco if kind == "coco" else read_deeplabcut)(path, keypoint_map, folders, sidecar)
+        return readers[kind](path, keypoint_map, folders, sidecar)
     if quality is not None:
-        raise FishnbInputError(f"{quality}: a quality sidecar is for COCO and DeepLabCut files; {path} is a YOLO-pose folder, "
+        raise FishnbInputError(f"{quality}: a quality sidecar is for COCO, DeepLabCut and VIAME files; {path} is a YOLO-pose folder, "
                                "which keeps quality classes in .quality files beside its labels")
     return read_yolo(path.parent if path.is_file() else path, keypoint_map)

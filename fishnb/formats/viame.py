@@ -18,6 +18,14 @@ and ``tail`` the caudal fin.  Pixels are used as written (VIAME measures in
 OpenCV's pixel convention, as fishnb does).  :func:`write_viame` writes
 fishnb's lengths back so that DIVE shows each fish's box, head-tail line and
 length.
+
+A single CSV is also an annotation set (:func:`read_viame_annotations`): one
+fish per row, in the image column 2 names, with all five keypoints
+(``(kp) head``, ``(kp) eye``, ``(kp) dorsal_fin``, ``(kp) ventral_fin``,
+``(kp) tail``), the quality class ``(atr) quality`` and the keypoints
+labelled but hidden ``(atr) hidden_keypoints``; :func:`write_viame_detections`
+writes pre-labels that way.  Numbers are written in full, without exponent
+(DIVE's parser takes none), so a file read back gives what was written.
 """
 
 import csv
@@ -29,9 +37,24 @@ import numpy as np
 import pandas as pd
 
 from fishnb.errors import FishnbInputError
-from fishnb.formats.annotations import box_around
-from fishnb.keypoints import LENGTH_FROM, LENGTH_TO
+from fishnb.formats.annotations import (
+    N_KEYPOINTS,
+    Annotations,
+    LabelledImage,
+    QualitySidecar,
+    box_around,
+    box_notes,
+    find_image,
+    keypoint_columns,
+    keypoint_notes,
+    labelled_image,
+    quality_index,
+    relative_name,
+    with_quality_sidecar,
+)
+from fishnb.keypoints import KEYPOINTS, LENGTH_FROM, LENGTH_TO, QUALITY_CLASSES
 from fishnb.output import atomic_path
+from fishnb.validate import image_size
 
 HEADER = [
     "# 1: Detection or Track-id", "2: Video or Image Identifier", "3: Unique Frame Identifier",
@@ -40,11 +63,13 @@ HEADER = [
 ]
 DETECTION_COLUMNS = [
     "track", "image", "frame", "tl_x", "tl_y", "br_x", "br_y", "confidence", "length_mm",
-    "species", "score", "head_u", "head_v", "tail_u", "tail_v", "attributes",
+    "species", "score", "head_u", "head_v", "tail_u", "tail_v", "keypoints", "attributes",
 ]
+ENDS = {LENGTH_FROM: "head", LENGTH_TO: "tail"}  # VIAME's names of fishnb's mouth and caudal fin; other keypoints keep fishnb's
+HIDDEN = "hidden_keypoints"  # attribute: the VIAME names of a fish's keypoints labelled but hidden (visibility 1)
 _FIXED = ("track", "image", "frame", "tl_x", "tl_y", "br_x", "br_y", "confidence", "length")
 _NUMBER = r"(-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)"
-_KEYPOINT = re.compile(rf"^\(kp\)\s+(head|tail)\s+{_NUMBER}\s+{_NUMBER}\s*$")
+_KEYPOINT = re.compile(rf"^\(kp\)\s+(\S+)\s+{_NUMBER}\s+{_NUMBER}\s*$")
 _ATTRIBUTE = re.compile(r"^\(atr\)\s+(\S+)\s+(.+)$")
 
 
@@ -72,7 +97,7 @@ def _row(cells: list, where: str) -> dict:
         row[name] = _number(cells[column], where, f"{column + 1} ({name})") if cells[column].strip() else math.nan
     length = row.pop("length")
     row["length_mm"] = length if length > 0 else math.nan
-    row.update(species="", score=math.nan, head_u=math.nan, head_v=math.nan, tail_u=math.nan, tail_v=math.nan, attributes={})
+    row.update(species="", score=math.nan, head_u=math.nan, head_v=math.nan, tail_u=math.nan, tail_v=math.nan, keypoints={}, attributes={})
     i = 9
     while i + 1 < len(cells) and cells[i].strip() and not cells[i].lstrip().startswith("("):
         score = _number(cells[i + 1], where, f"{i + 2} (species score)")
@@ -84,8 +109,11 @@ def _row(cells: list, where: str) -> dict:
         if cell.startswith("(kp)"):
             match = _KEYPOINT.match(cell)
             if match is None:
-                raise FishnbInputError(f"{where}, column {j}: {cell!r} is not '(kp) head X Y' or '(kp) tail X Y'")
-            row[f"{match.group(1)}_u"], row[f"{match.group(1)}_v"] = float(match.group(2)), float(match.group(3))
+                raise FishnbInputError(f"{where}, column {j}: {cell!r} is not '(kp) NAME X Y' (e.g. '(kp) head 12.5 30')")
+            name, uv = match.group(1), (float(match.group(2)), float(match.group(3)))
+            row["keypoints"][name] = uv
+            if name in ("head", "tail"):
+                row[f"{name}_u"], row[f"{name}_v"] = uv
         elif cell.startswith("(atr)"):
             match = _ATTRIBUTE.match(cell)
             if match:
@@ -93,9 +121,8 @@ def _row(cells: list, where: str) -> dict:
     return row
 
 
-def read_viame(path: str | Path) -> pd.DataFrame:
-    """Detections of one VIAME CSV: columns :data:`DETECTION_COLUMNS` (invalid lengths are NaN)."""
-    path = Path(path)
+def _rows(path: Path) -> list[tuple[str, dict]]:
+    """The detections of a VIAME CSV, each with where it is (``FILE, line N``) for later messages."""
     if not path.is_file():
         raise FishnbInputError(f"{path}: no such VIAME CSV")
     rows = []
@@ -103,8 +130,24 @@ def read_viame(path: str | Path) -> pd.DataFrame:
         for number, cells in enumerate(csv.reader(handle), 1):
             if not cells or not "".join(cells).strip() or cells[0].lstrip().startswith("#"):
                 continue
-            rows.append(_row(cells, f"{path}, line {number}"))
-    return pd.DataFrame(rows, columns=DETECTION_COLUMNS)
+            where = f"{path}, line {number}"
+            rows.append((where, _row(cells, where)))
+    return rows
+
+
+def read_viame(path: str | Path) -> pd.DataFrame:
+    """Detections of one VIAME CSV: columns :data:`DETECTION_COLUMNS` (invalid lengths are NaN; ``keypoints``
+    maps every ``(kp)`` name to ``(u, v)``)."""
+    return pd.DataFrame([row for _, row in _rows(Path(path))], columns=DETECTION_COLUMNS)
+
+
+def is_viame_csv(text: str) -> bool:
+    """Whether a file's first characters are a VIAME CSV: its header comment, or a row of track id, image, frame, ... ."""
+    first = text.splitlines()[0] if text else ""
+    if first.startswith("#"):
+        return "Detection or Track-id" in first
+    cells = first.split(",")
+    return len(cells) >= 9 and cells[0].strip().isdigit() and cells[2].strip().lstrip("-").isdigit()
 
 
 def viame_keypoints(left: pd.DataFrame, right: pd.DataFrame, where: str = "VIAME") -> pd.DataFrame:
@@ -147,6 +190,71 @@ def read_viame_stereo(directory: str | Path) -> pd.DataFrame:
     return viame_keypoints(read_viame(left), read_viame(right), str(directory))
 
 
+# ---------------------------------------------------------------- annotation sets
+
+
+def _fish(where: str, row: dict, names: list[str], columns: np.ndarray) -> dict:
+    """One row as :func:`fishnb.formats.annotations.labelled_image` takes it; ``names[columns[k]]`` is the VIAME name of
+    fishnb's keypoint ``k``."""
+    hidden = row["attributes"].get(HIDDEN, "").split()
+    unknown = [name for name in hidden if name not in row["keypoints"]]
+    if unknown:
+        raise FishnbInputError(f"{where}, field '(atr) {HIDDEN}': {unknown[0]!r} is no keypoint of the row "
+                               f"(it has {', '.join(row['keypoints']) or 'none'})")
+    keypoints, visibility = np.full((N_KEYPOINTS, 2), np.nan), np.zeros(N_KEYPOINTS, np.int64)
+    for k, column in enumerate(columns):
+        name = names[column] if column >= 0 else None
+        if name in row["keypoints"]:
+            keypoints[k], visibility[k] = row["keypoints"][name], 1 if name in hidden else 2
+    fish = {"keypoints": keypoints, "visibility": visibility,
+            "quality": quality_index(row["attributes"].get("quality"), f"{where}, field '(atr) quality'")}
+    box = np.array([row[name] for name in ("tl_x", "tl_y", "br_x", "br_y")])
+    if np.isfinite(box).any():
+        if not np.isfinite(box).all():
+            raise FishnbInputError(f"{where}, columns 4-7 (box): give all four of TL_x, TL_y, BR_x, BR_y, or none")
+        if box[2] < box[0] or box[3] < box[1]:
+            raise FishnbInputError(f"{where}, columns 4-7 (box): the bottom-right corner ({box[2]:g}, {box[3]:g}) lies left of "
+                                   f"or above the top-left one ({box[0]:g}, {box[1]:g})")
+        if box[2] > box[0] and box[3] > box[1]:  # DIVE writes an empty box for a fish given by its keypoints
+            fish["box"] = box
+    if "box" not in fish and not np.isfinite(keypoints).all(axis=1).any():
+        raise FishnbInputError(f"{where}: neither a box (columns 4-7) nor a keypoint of fishnb's")
+    if np.isfinite(row["confidence"]):
+        fish["score"] = row["confidence"]
+    return fish
+
+
+def read_viame_annotations(path: str | Path, keypoint_map: dict[str, str] | None = None, folders: list[Path] = (),
+                           quality: QualitySidecar | None = None) -> Annotations:
+    """The images and fish of one VIAME CSV (module docstring); ``quality``: a quality sidecar's classes for its fish.
+
+    Each row is a fish of the image column 2 names, looked up in ``folders``
+    and beside the CSV; the images come in the order the file first names
+    them.  ``head`` and ``tail`` are the mouth and the caudal fin, other
+    ``(kp)`` names map as in every format (``keypoint_map``); a keypoint a row
+    lacks is missing.  The confidence (column 8) is the fish's score.  A
+    VIAME CSV has rows for fish only, so images without fish are not in it.
+    """
+    path = Path(path)
+    rows = _rows(path)
+    names = list(dict.fromkeys(["head", "tail", *(name for _, row in rows for name in row["keypoints"])]))
+    columns, unused = keypoint_columns(names, {**ENDS, **(keypoint_map or {})}, str(path))
+    search, images = [*folders, path.parent], {}
+    for where, row in rows:
+        if not row["image"]:
+            raise FishnbInputError(f"{where}, column 2 (image): empty; a VIAME CSV names each fish's image there")
+        if row["image"] not in images:
+            images[row["image"]] = (find_image(row["image"], search, f"{where}, column 2 (image)"), [])
+        images[row["image"]][1].append(_fish(where, row, names, columns))
+    result, made = [], 0
+    for name, (file, fish) in images.items():
+        item, boxes = labelled_image(file, image_size(file), fish, f"{path}, image {name!r}")
+        result.append(item)
+        made += boxes
+    annotations = Annotations(path, "viame", result, keypoint_notes(columns, unused) + box_notes(made, sum(len(item) for item in result)))
+    return with_quality_sidecar(annotations, quality, list(images))
+
+
 # ---------------------------------------------------------------- writing
 
 
@@ -165,12 +273,18 @@ def _fish_metadata(keypoints: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame({"track": tracks, "frame": frames, "image": images, "species": species})
 
 
+def _decimal(value: float) -> str:
+    """``value`` in the fewest digits that read back as it, without exponent (DIVE's keypoint parser takes none)."""
+    return np.format_float_positional(float(value), trim="-")
+
+
 def viame_row(track: int, image: str, frame: int, box, confidence: float, length_mm: float, species: str, score: float,
-              ends: dict, attributes: dict, decimals: int = 2) -> list[str]:
-    """The cells of one VIAME CSV row: ``ends`` maps ``head``/``tail`` to ``(u, v)``, ``attributes`` become ``(atr)`` fields."""
-    row = [str(int(track)), image, str(int(frame)), *(f"{v:.{decimals}f}" for v in box), f"{confidence:.4f}",
-           f"{length_mm:.3f}" if np.isfinite(length_mm) else "-1", species, f"{score:.4f}"]
-    row += [f"(kp) {end} {u:.3f} {v:.3f}" for end, (u, v) in ends.items()]
+              keypoints: dict, attributes: dict) -> list[str]:
+    """The cells of one VIAME CSV row, numbers in full: ``keypoints`` maps VIAME names (``head``, ``tail``, ...) to
+    ``(u, v)``, ``attributes`` become ``(atr)`` fields."""
+    row = [str(int(track)), image, str(int(frame)), *(_decimal(v) for v in box), _decimal(confidence),
+           _decimal(length_mm) if np.isfinite(length_mm) else "-1", species, _decimal(score)]
+    row += [f"(kp) {name} {_decimal(u)} {_decimal(v)}" for name, (u, v) in keypoints.items()]
     return row + [f"(atr) {name} {value}" for name, value in attributes.items()]
 
 
@@ -186,7 +300,7 @@ def _viame_rows(keypoints: pd.DataFrame, lengths: pd.DataFrame, side: str) -> li
         meta = metadata.loc[fish]
         length = by_fish["length_mm"].get(fish, math.nan) if fish in by_fish.index else math.nan
         ends = {}
-        for keypoint, end in ((LENGTH_FROM, "head"), (LENGTH_TO, "tail")):
+        for keypoint, end in ENDS.items():
             at = np.flatnonzero((points["keypoint"] == keypoint).to_numpy() & seen)
             if at.size:
                 ends[end] = uv[at[0]]
@@ -227,24 +341,28 @@ def _write_rows(rows: list[list[str]], path: Path) -> Path:
     return path
 
 
-def write_viame_detections(images, path: str | Path) -> Path:
+def write_viame_detections(images: list[LabelledImage], path: str | Path) -> Path:
     """Pre-labels for DIVE: the fish of :class:`fishnb.formats.annotations.LabelledImage` s as one VIAME CSV.
 
-    One row per fish: a track id of its own, the image's file name, its
-    index as the frame, the box (3 decimals), the detection score as the
-    confidence (1 without one), no length (-1), species ``fish``, its mouth
-    and caudal fin as the ``head`` and ``tail`` keypoints and its quality
-    class as the attribute ``quality``.  :func:`read_viame` reads it back.
+    One row per fish: a track id of its own, the image's path relative to
+    the CSV's folder, its index as the frame, the box, the detection score as
+    the confidence (1 without one), no length (-1), species ``fish``, its
+    labelled keypoints (mouth and caudal fin as VIAME's ``head`` and
+    ``tail``, the others by fishnb's names), those labelled but hidden in the
+    attribute ``hidden_keypoints`` and its quality class as the attribute
+    ``quality``, every number in full.  :func:`read_viame_annotations` reads
+    back what was written (images without fish aside: VIAME has no row for them).
     """
-    from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
-
-    mouth, caudal = KEYPOINTS.index(LENGTH_FROM), KEYPOINTS.index(LENGTH_TO)
-    rows = []
+    path, rows = Path(path), []
     for frame, item in enumerate(images):
+        name = relative_name(item.image, path.parent)
         for n in range(len(item)):
-            ends = {end: item.keypoints_px[n, k] for end, k in (("head", mouth), ("tail", caudal)) if item.visibility[n, k] > 0}
+            labelled = [(ENDS.get(keypoint, keypoint), k) for k, keypoint in enumerate(KEYPOINTS) if item.visibility[n, k] > 0]
             score = float(item.score[n]) if item.score is not None and np.isfinite(item.score[n]) else 1.0
             attributes = {"quality": QUALITY_CLASSES[item.quality[n]]} if item.quality[n] >= 0 else {}
-            rows.append(viame_row(len(rows) + 1, Path(item.image).name, frame, item.boxes_px[n], score, math.nan, "fish", score, ends,
-                                  attributes, decimals=3))
-    return _write_rows(rows, Path(path))
+            hidden = [viame for viame, k in labelled if item.visibility[n, k] == 1]
+            if hidden:
+                attributes[HIDDEN] = " ".join(hidden)
+            rows.append(viame_row(len(rows) + 1, name, frame, item.boxes_px[n], score, math.nan, "fish", score,
+                                  {viame: item.keypoints_px[n, k] for viame, k in labelled}, attributes))
+    return _write_rows(rows, path)
