@@ -113,6 +113,28 @@ def test_cvat_export_layout_with_other_keypoint_names(tmp_path):
     assert any("no box" in note for note in back.notes)
 
 
+def test_cvat_subset_folders(tmp_path):
+    """CVAT's current export, images/<subset>/: the subset the JSON's name ends with first, else the one folder that holds the image."""
+    export = tmp_path / "export"
+    _image(export / "images" / "default" / "frame_000000.jpg", (100, 80))
+    _image(export / "images" / "train" / "a.jpg")
+    _image(export / "images" / "val" / "a.jpg", (80, 30))
+    (export / "annotations").mkdir()
+
+    def coco(name: str, file_name: str) -> Path:
+        path = export / "annotations" / name
+        path.write_text(json.dumps({"images": [{"id": 1, "file_name": file_name}], "annotations": [],
+                                    "categories": [{"id": 1, "keypoints": list(KEYPOINTS)}]}))
+        return path
+
+    item = read_annotations(coco("person_keypoints_default.json", "frame_000000.jpg")).images[0]
+    assert item.image == export / "images" / "default" / "frame_000000.jpg" and item.size == (100, 80)
+    assert read_annotations(coco("person_keypoints_val.json", "a.jpg")).images[0].size == (80, 30)
+    with pytest.raises(FishnbInputError, match=r"labels\.json, image 1 \(id 1\), field 'file_name': image 'a.jpg' is in 2 folders .* --images DIR"):
+        read_annotations(coco("labels.json", "a.jpg"))
+    assert read_annotations(coco("labels.json", "a.jpg"), images=export / "images" / "train").images[0].size == (64, 48)
+
+
 def test_coco_images_found_with_images_option(tmp_path):
     _image(tmp_path / "elsewhere" / "a.jpg")
     path = tmp_path / "labels.json"

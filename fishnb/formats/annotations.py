@@ -235,9 +235,10 @@ def box_notes(made: int, fish: int) -> list[str]:
     return [f"{made} of {fish} fish had no box: boxes drawn around their keypoints ({BOX_MARGIN:.0%} margin)"] if made else []
 
 
-def find_image(name: str, folders: list[Path], where: str) -> Path:
+def find_image(name: str, folders: list[Path], where: str, subsets: list[Path] = ()) -> Path:
     """The image file ``name`` (a path as an annotation file gives it) in the first of ``folders`` that holds it,
-    by its relative path or else by its file name."""
+    by its relative path or else by its file name; else in the one of ``subsets`` that holds it (an image in two
+    of them is refused: which one the file means is unknown)."""
     relative = Path(str(name).replace("\\", "/"))
     if relative.is_absolute() and relative.is_file():
         return relative
@@ -245,7 +246,13 @@ def find_image(name: str, folders: list[Path], where: str) -> Path:
     for path in tries:
         if path.is_file():
             return path
-    looked = ", ".join(dict.fromkeys(str(folder) for folder in folders))
+    found = sorted({path for folder in subsets for path in (folder / relative, folder / relative.name) if path.is_file()})
+    if len(found) == 1:
+        return found[0]
+    if found:
+        raise FishnbInputError(f"{where}: image {name!r} is in {len(found)} folders ({', '.join(map(str, found))}); "
+                               "give the one that holds this file's images with --images DIR")
+    looked = ", ".join(dict.fromkeys(str(folder) for folder in [*folders, *subsets]))
     raise FishnbInputError(f"{where}: image {name!r} not found in {looked}; give the folder that holds the images with --images DIR")
 
 

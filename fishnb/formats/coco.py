@@ -13,9 +13,12 @@ keypoint that was not labelled (its ``x, y`` are ignored), 1 labelled but
 hidden, 2 visible.  Every category with a ``keypoints`` list is a kind of
 fish (its names map to fishnb's, :func:`fishnb.formats.annotations.keypoint_columns`);
 annotations of other categories are left out.  ``file_name`` is looked up
-relative to the JSON's folder, its ``images/`` subfolder, the ``images/``
-folder beside it (CVAT's export puts the JSON in ``annotations/``) and
-``--images DIR``.  An optional attribute ``quality`` (``low``, ``medium``,
+relative to ``--images DIR``, the JSON's folder, its ``images/`` subfolder,
+the ``images/`` folder beside it (CVAT's export puts the JSON in
+``annotations/``) and then the subset folders of these ``images/`` folders
+(CVAT's ``images/<subset>/``): the one the JSON's name ends with
+(``person_keypoints_<subset>.json``) first, else the only one that holds
+the image.  An optional attribute ``quality`` (``low``, ``medium``,
 ``high``) is the fish's quality class, or a quality sidecar gives it
 (:mod:`fishnb.formats.annotations`); ``score`` marks a prediction.
 """
@@ -124,13 +127,22 @@ def _fish(path: Path, index: int, entry: dict, columns: np.ndarray, count: int) 
     return fish
 
 
+def _image_folders(path: Path, folders: list[Path]) -> tuple[list[Path], list[Path]]:
+    """Where the images of a COCO file are looked for (module docstring): the folders in order, then the subset
+    folders where only one may hold an image."""
+    roots = [path.parent / "images", path.parent.parent / "images"]
+    subsets = [sub for root in roots if root.is_dir() for sub in sorted(root.iterdir()) if sub.is_dir()]
+    own = [sub for sub in subsets if path.stem.endswith(f"_{sub.name}")]
+    return [*folders, path.parent, *roots, *own], subsets
+
+
 def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, folders: list[Path] = (), quality: QualitySidecar | None = None) -> Annotations:
     """The images and fish of a COCO keypoints JSON (module docstring); ``folders`` are searched for the images first;
     ``quality``: a quality sidecar's classes for its fish."""
     path = Path(path)
     data = _load(path)
     columns, notes = _categories(path, data, keypoint_map or {})
-    search = [*folders, path.parent, path.parent / "images", path.parent.parent / "images"]
+    search, subsets = _image_folders(path, folders)
     images, order, names = {}, [], []
     for i, entry in enumerate(data["images"]):
         where = f"{path}, {_entry_name('image', i, entry)}"
@@ -138,7 +150,7 @@ def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, fold
             raise FishnbInputError(f"{where}: an image needs an 'id' and a 'file_name'")
         if entry["id"] in images:
             raise FishnbInputError(f"{where}, field 'id': image id {entry['id']} is used twice")
-        file = find_image(entry["file_name"], search, f"{where}, field 'file_name'")
+        file = find_image(entry["file_name"], search, f"{where}, field 'file_name'", subsets)
         if "width" in entry and "height" in entry:
             size = (int(json_number(entry["width"], where, "width")), int(json_number(entry["height"], where, "height")))
         else:
