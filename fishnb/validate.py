@@ -144,10 +144,13 @@ def image_files(folder) -> list[Path]:
 
 
 def image_size(path) -> tuple[int, int]:
-    """``(width, height)`` of an image file (greyscale or colour, any depth), read through :func:`read_image`."""
+    """``(width, height)`` of an image file (greyscale or colour, any depth) as :func:`read_image` decodes it."""
     import cv2
 
-    image = read_image(path, cv2.IMREAD_UNCHANGED)
+    # Not IMREAD_UNCHANGED: it ignores a JPEG's EXIF orientation, which every other decoding here applies.  The image
+    # turned upright is what annotation tools show (browsers, so CVAT, Label Studio and DIVE, turn it) and label in
+    # pixels, so sizes and decoded images both follow the orientation.
+    image = read_image(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
     return image.shape[1], image.shape[0]
 
 

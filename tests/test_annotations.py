@@ -9,6 +9,7 @@ entry and the field.  No torch needed.
 import csv
 import json
 import re
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +31,7 @@ from fishnb.formats import (
     write_yolo,
 )
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.validate import image_size, read_image
 from tests.train_cases import toy_dataset
 
 SAMPLE_IMAGE = Path(__file__).parents[1] / "data" / "sample" / "sessions" / "images" / "left" / "s00_c0000_f00.jpg"
@@ -184,6 +186,28 @@ def test_malformed_coco_files_are_refused(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(FishnbInputError, match=message):
         read_annotations(path)
+
+
+def _turned_jpeg(path: Path, size=(40, 20)) -> Path:
+    """A JPEG stored ``size`` (width, height) wide with EXIF orientation 6: shown turned 90 degrees clockwise."""
+    ok, encoded = cv2.imencode(".jpg", np.full((size[1], size[0], 3), 90, np.uint8))
+    ifd = struct.pack("<H", 1) + struct.pack("<HHIHH", 0x0112, 3, 1, 6, 0) + struct.pack("<I", 0)  # one entry: Orientation, SHORT, 6
+    exif = b"Exif\x00\x00" + b"II*\x00" + struct.pack("<I", 8) + ifd
+    app1 = b"\xff\xe1" + struct.pack(">H", len(exif) + 2) + exif
+    path.write_bytes(encoded.tobytes()[:2] + app1 + encoded.tobytes()[2:])  # APP1 right after the start-of-image marker
+    return path
+
+
+def test_exif_orientation_gives_the_size_of_the_image_as_shown(tmp_path):
+    """The size a COCO file without width/height gets is the decoded image's, turned as the tools show it."""
+    image = _turned_jpeg(tmp_path / "turned.jpg")
+    assert image_size(image) == (20, 40) and read_image(image).shape[:2] == (40, 20)
+    path = tmp_path / "labels.json"
+    path.write_text(json.dumps({"images": [{"id": 1, "file_name": "turned.jpg"}], "categories": [{"id": 1, "keypoints": list(KEYPOINTS)}],
+                                "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [1, 1, 18, 38], "keypoints": [2, 3, 2] * 5}]}))
+    item = read_annotations(path).images[0]
+    assert item.size == (20, 40)
+    np.testing.assert_allclose(item.boxes_px, [[0.5, 0.5, 18.5, 38.5]])  # inside the upright image, so not clipped to 40 x 20's height
 
 
 # ---------------------------------------------------------------- YOLO-pose
