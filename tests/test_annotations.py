@@ -158,6 +158,8 @@ GOOD_ANNOTATION = {"id": 7, "image_id": 1, "category_id": 1, "bbox": [1, 1, 10, 
     ({"bbox": [1, 1, 10]}, r"annotation 1 \(id 7\), field 'bbox': \[1, 1, 10\] is not \[x, y, width, height\]"),
     ({"bbox": [1, 1, -2, 5]}, r"annotation 1 \(id 7\), field 'bbox': width and height must not be negative"),
     ({"image_id": 3}, r"annotation 1 \(id 7\), field 'image_id': 3 is no image of the file"),
+    ({"image_id": [1]}, r"annotation 1 \(id 7\), field 'image_id': \[1\] is not an id"),
+    ({"category_id": {"id": 1}}, r"annotation 1 \(id 7\), field 'category_id': \{\"id\": 1\} is not an id"),
     ({"attributes": {"quality": "superb"}}, r"annotation 1 \(id 7\), field 'attributes.quality': quality 'superb' is not one of low, medium, high"),
     ({"attributes": ["quality"]}, r"annotation 1 \(id 7\), field 'attributes': an object"),
 ])
@@ -179,13 +181,22 @@ def test_malformed_coco_annotations_are_refused(tmp_path, change, message):
      r"image 1 \(id 1\): an image needs an 'id' and a 'file_name'"),
     ('{"images": [{"id": 1, "file_name": "a.png"}, {"id": 1, "file_name": "a.png"}], "annotations": [], '
      '"categories": [{"id": 1, "keypoints": ["mouth", "caudal_fin"]}]}', r"image 2 \(id 1\), field 'id': image id 1 is used twice"),
+    ('{"images": [{"id": [1], "file_name": "a.png"}], "annotations": [], "categories": [{"id": 1, "keypoints": ["mouth", "caudal_fin"]}]}',
+     r"image 1 \(id \[1\]\), field 'id': \[1\] is not an id"),
+    ('{"images": [], "annotations": [], "categories": [{"name": "fish"}]}', r"category 1: a category is an object with an 'id'"),
+    ('{"images": [], "annotations": [], "categories": [{"id": 1, "keypoints": "mouth"}]}', r"category 1 \(id 1\), field 'keypoints': a list"),
+    ('{"images": [], "annotations": [], "categories": [{"id": 1, "keypoints": ["snout", "tail"]}]}',
+     r"category 1 \(id 1\), field 'keypoints': no keypoint for fishnb's mouth among snout, tail"),
+    ('{"images": [], "annotations": [7], "categories": [{"id": 1, "keypoints": ["mouth", "caudal_fin"]}]}',
+     "annotation 1: an annotation is a JSON object"),
 ])
 def test_malformed_coco_files_are_refused(tmp_path, text, message):
     _image(tmp_path / "a.png")
     path = tmp_path / "bad.json"
     path.write_text(text)
-    with pytest.raises(FishnbInputError, match=message):
+    with pytest.raises(FishnbInputError, match=message) as caught:
         read_annotations(path)
+    assert str(path) in str(caught.value)
 
 
 def _turned_jpeg(path: Path, size=(40, 20)) -> Path:
@@ -261,6 +272,28 @@ def test_malformed_yolo_labels_are_refused(tmp_path, line, sidecar, message):
         read_annotations(tmp_path / "ds")
 
 
+YAML = f"path: ''\ntrain: images\nkpt_shape: [5, 3]\nkpt_names: {{0: [{', '.join(KEYPOINTS)}]}}\n"
+
+
+@pytest.mark.parametrize("yaml, listed, message", [
+    (YAML.replace("[5, 3]", "[5, 4]"), None, r"dataset\.yaml, field 'kpt_shape': \[5, 4\]; expected \[K, 3\]"),
+    (YAML.replace("[5, 3]", "[6, 3]"), None, r"dataset\.yaml, field 'kpt_names': .* does not name the 6 keypoints of kpt_shape"),
+    (YAML.replace("mouth", "snout"), None, r"dataset\.yaml, field 'kpt_names': no keypoint for fishnb's mouth among snout"),
+    (YAML.replace("train: images", "train: images/train"), None, r"dataset\.yaml, field 'train': 'images/train' is neither a folder nor a \.txt list"),
+    (YAML.replace("train: images", "train: [images, 7]"), None, r"dataset\.yaml, field 'train': a split is a folder"),
+    (YAML.replace("train: images", "train: list.txt"), "images/x.png\nimages/gone.png\n", r"list\.txt, line 2: no image 'images/gone.png'"),
+])
+def test_malformed_yolo_dataset_yamls_are_refused(tmp_path, yaml, listed, message):
+    _image(tmp_path / "ds" / "images" / "x.png")
+    (tmp_path / "ds" / "labels").mkdir(parents=True)
+    (tmp_path / "ds" / "dataset.yaml").write_text(yaml)
+    if listed:
+        (tmp_path / "ds" / "list.txt").write_text(listed)
+    with pytest.raises(FishnbInputError, match=message) as caught:
+        read_annotations(tmp_path / "ds")
+    assert str(tmp_path / "ds") in str(caught.value)
+
+
 def test_fishnb_dataset_reads_as_its_labels(tmp_path, rng):
     toy = toy_dataset(tmp_path / "toy", rng, pairs=2)
     back = read_annotations(toy)
@@ -319,6 +352,10 @@ labeled-data/tank1/img002.png,1,2,40,2,60,50,90,52,100,80
     (SINGLE.replace("coords,,,x,y,x,y,", "coords,,,x,y,x,z,"), r"line 3, column 7: coords 'z'"),
     (SINGLE.replace("img002", "img001"), r"line 5, column 1: the frame 'labeled-data/tank1/img001.png' is labelled twice"),
     (SINGLE.replace("img002", "img003"), r"line 5, column 1: image 'labeled-data/tank1/img003.png' not found"),
+    (SINGLE.replace("alice", ""), r"line 1: the scorer row names no scorer"),
+    (SINGLE.replace("bodyparts,,,snout,snout,eye,eye,tail,tail,ventral_fin,ventral_fin\n", ""), "no 'bodyparts' header row"),
+    (SINGLE.replace("coords,,,x,y,x,y,x,y,", "coords,,,x,y,x,y,x,x,"), r"line 3: individual 'fish', bodypart 'tail' has no y column"),
+    (SINGLE.replace("ventral_fin,ventral_fin", "ventral_fin"), r"line 2: the bodyparts row has 10 cells, the coords row 11"),
 ])
 def test_malformed_deeplabcut_files_are_refused(tmp_path, text, message):
     path = _dlc(tmp_path, text)
@@ -470,6 +507,23 @@ def test_quality_sidecars_are_for_coco_and_deeplabcut(tmp_path, labelled):
 
 
 # ---------------------------------------------------------------- recognising, keypoint maps
+
+
+def test_a_mapped_keypoint_the_file_lacks_is_refused(tmp_path, labelled):
+    """--keypoint-map mouth=nose on a file with neither 'nose' nor 'mouth': refused in every format, naming the file and where
+    its keypoint names are."""
+    coco = write_coco(labelled, tmp_path / "labels.json")
+    coco.write_text(coco.read_text().replace('"mouth"', '"snout"'))
+    yaml = write_yolo(labelled, tmp_path / "yolo")
+    yaml.write_text(yaml.read_text().replace("mouth", "snout"))
+    cases = [(coco, r"category 1 \(id 1\), field 'keypoints'"),
+             (tmp_path / "yolo", r"dataset\.yaml, field 'kpt_names'"),
+             (_dlc(tmp_path, SINGLE), r"line 2 \(bodyparts\)"),
+             (write_viame_detections(labelled, tmp_path / "pics" / "pre.csv"), r"pre\.csv, its \(kp\) fields")]
+    for path, where in cases:
+        with pytest.raises(FishnbInputError, match=where + r": no keypoint 'nose' \(--keypoint-map mouth=nose\); its keypoints are ") as caught:
+            read_annotations(path, parse_keypoint_map("mouth=nose"))
+        assert str(path) in str(caught.value)
 
 
 def test_unknown_inputs_and_keypoint_maps_are_refused(tmp_path):

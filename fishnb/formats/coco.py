@@ -72,6 +72,13 @@ def _entry_name(kind: str, index: int, entry: dict) -> str:
     return f"{kind} {index + 1}" + (f" (id {entry['id']})" if isinstance(entry, dict) and "id" in entry else "")
 
 
+def _id(value, where: str, field_name: str):
+    """An id as COCO gives it (a number or a string; None where there is none), else an error naming the field."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float, str))):
+        raise FishnbInputError(f"{where}, field {field_name!r}: {json.dumps(value)} is not an id (a number or a string)")
+    return value
+
+
 def _categories(path: Path, data: dict, keypoint_map: dict) -> tuple[dict, list[str]]:
     """``{category id: keypoint columns}`` of the categories with keypoints, and the notes on their names."""
     columns, notes = {}, []
@@ -84,8 +91,8 @@ def _categories(path: Path, data: dict, keypoint_map: dict) -> tuple[dict, list[
             continue
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             raise FishnbInputError(f"{where}, field 'keypoints': a list of keypoint names")
-        found, unused = keypoint_columns(names, keypoint_map, where)
-        columns[category["id"]] = (found, len(names))
+        found, unused = keypoint_columns(names, keypoint_map, f"{where}, field 'keypoints'")
+        columns[_id(category["id"], where, "id")] = (found, len(names))
         notes += keypoint_notes(found, unused)
     if not columns:
         raise FishnbInputError(f"{path}: no category with 'keypoints'; export 'COCO Keypoints' (CVAT) rather than plain COCO boxes")
@@ -148,7 +155,7 @@ def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, fold
         where = f"{path}, {_entry_name('image', i, entry)}"
         if not isinstance(entry, dict) or "id" not in entry or not isinstance(entry.get("file_name"), str):
             raise FishnbInputError(f"{where}: an image needs an 'id' and a 'file_name'")
-        if entry["id"] in images:
+        if _id(entry["id"], where, "id") in images:
             raise FishnbInputError(f"{where}, field 'id': image id {entry['id']} is used twice")
         file = find_image(entry["file_name"], search, f"{where}, field 'file_name'", subsets)
         if "width" in entry and "height" in entry:
@@ -163,10 +170,10 @@ def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, fold
         if not isinstance(entry, dict):
             raise FishnbInputError(f"{path}, annotation {i + 1}: an annotation is a JSON object")
         where = f"{path}, {_entry_name('annotation', i, entry)}"
-        if entry.get("category_id") not in columns:
+        if _id(entry.get("category_id"), where, "category_id") not in columns:
             skipped += 1
             continue
-        if entry.get("image_id") not in images:
+        if _id(entry.get("image_id"), where, "image_id") not in images:
             raise FishnbInputError(f"{where}, field 'image_id': {json.dumps(entry.get('image_id'))} is no image of the file")
         found, count = columns[entry["category_id"]]
         images[entry["image_id"]][2].append(_fish(path, i, entry, found, count))

@@ -69,6 +69,10 @@ def _header(rows: list[list[str]], path: Path) -> tuple[dict, int]:
 def _groups(header: dict, index_columns: int, path: Path) -> dict:
     """``{(individual, bodypart): (x column, y column)}``."""
     width = len(header["coords"])
+    for line, (name, row) in enumerate(header.items(), 1):
+        if len(row) < width:
+            raise FishnbInputError(f"{path}, line {line}: the {name} row has {len(row)} cells, the coords row {width}; "
+                                   "every header row names each column")
     individuals = header.get("individuals", ["individuals"] + ["fish"] * (width - 1))
     groups = {}
     for column in range(index_columns, width):
@@ -80,7 +84,8 @@ def _groups(header: dict, index_columns: int, path: Path) -> dict:
             raise FishnbInputError(f"{path}, line {len(header)}, column {column + 1}: coords {coord!r}; DeepLabCut writes x, y (and likelihood)")
     for (individual, bodypart), found in groups.items():
         if set(found) != {"x", "y"}:
-            raise FishnbInputError(f"{path}: individual {individual!r}, bodypart {bodypart!r} has no {'x' if 'x' not in found else 'y'} column")
+            raise FishnbInputError(f"{path}, line {len(header)}: individual {individual!r}, bodypart {bodypart!r} has no "
+                                   f"{'x' if 'x' not in found else 'y'} column")
     return groups
 
 
@@ -107,7 +112,7 @@ def read_deeplabcut(path: str | Path, keypoint_map: dict[str, str] | None = None
     groups = _groups(header, index_columns, path)
     individuals = [name for name in dict.fromkeys(individual for individual, _ in groups) if name != UNIQUE]
     bodyparts = list(dict.fromkeys(bodypart for individual, bodypart in groups if individual != UNIQUE))
-    columns, unused = keypoint_columns(bodyparts, keypoint_map or {}, str(path))
+    columns, unused = keypoint_columns(bodyparts, keypoint_map or {}, f"{path}, line {list(header).index('bodyparts') + 1} (bodyparts)")
     notes = keypoint_notes(columns, unused)
     if UNIQUE in {individual for individual, _ in groups}:
         notes.append(f"DeepLabCut's unique bodyparts (individual '{UNIQUE}') left out: they belong to no fish")

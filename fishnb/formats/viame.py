@@ -238,7 +238,7 @@ def read_viame_annotations(path: str | Path, keypoint_map: dict[str, str] | None
     path = Path(path)
     rows = _rows(path)
     names = list(dict.fromkeys(["head", "tail", *(name for _, row in rows for name in row["keypoints"])]))
-    columns, unused = keypoint_columns(names, {**ENDS, **(keypoint_map or {})}, str(path))
+    columns, unused = keypoint_columns(names, {**ENDS, **(keypoint_map or {})}, f"{path}, its (kp) fields")
     search, images = [*folders, path.parent], {}
     for where, row in rows:
         if not row["image"]:

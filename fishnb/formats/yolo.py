@@ -86,19 +86,25 @@ def _keypoint_names(data: dict, path: Path) -> tuple[list[str] | None, int | Non
     return ([str(n) for n in names] if names is not None else None), shape[0], shape[1]
 
 
-def _split_images(root: Path, entry, path: Path) -> list[Path]:
+def _split_images(root: Path, entry, path: Path, split: str) -> list[Path]:
     """The images of one split: a folder (searched recursively), a text file listing images, or a list of these."""
     if isinstance(entry, list):
-        return [image for part in entry for image in _split_images(root, part, path)]
+        return [image for part in entry for image in _split_images(root, part, path, split)]
     if not isinstance(entry, str):
-        raise FishnbInputError(f"{path}: a split is a folder, a .txt list of images or a list of those, not {entry!r}")
+        raise FishnbInputError(f"{path}, field {split!r}: a split is a folder, a .txt list of images or a list of those, not {entry!r}")
     where = root / entry
     if where.is_dir():
         return sorted(p for p in where.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
-    if where.is_file() and where.suffix == ".txt":
-        lines = [line.strip() for line in where.read_text().splitlines() if line.strip()]
-        return [Path(line) if Path(line).is_absolute() else root / line for line in lines]
-    raise FishnbInputError(f"{path}: split {entry!r} is neither a folder nor a .txt list under {root}")
+    if not (where.is_file() and where.suffix == ".txt"):
+        raise FishnbInputError(f"{path}, field {split!r}: {entry!r} is neither a folder nor a .txt list of images under {root}")
+    images = []
+    for number, line in enumerate(where.read_text().splitlines(), 1):
+        if line.strip():
+            image = Path(line.strip()) if Path(line.strip()).is_absolute() else root / line.strip()
+            if not image.is_file():
+                raise FishnbInputError(f"{where}, line {number}: no image {line.strip()!r} (looked for {image})")
+            images.append(image)
+    return images
 
 
 def label_path(image: Path) -> Path:
@@ -180,7 +186,7 @@ def _folder_images(root: Path, yaml_path: Path | None, data: dict) -> list[Path]
     base = yaml_path.parent / str(data.get("path") or "")  # an absolute path stays one
     if not base.is_dir():  # a path on the machine that wrote the yaml
         base = yaml_path.parent
-    return [image for split in SPLITS if split in data for image in _split_images(base, data[split], yaml_path)]
+    return [image for split in SPLITS if split in data for image in _split_images(base, data[split], yaml_path, split)]
 
 
 def read_yolo(folder: str | Path, keypoint_map: dict[str, str] | None = None) -> Annotations:
@@ -201,12 +207,10 @@ def read_yolo(folder: str | Path, keypoint_map: dict[str, str] | None = None) ->
         names = list(KEYPOINTS) if count == N_KEYPOINTS and (fishnb_layout or not keypoint_map) else [str(i) for i in range(count)]
         if count == N_KEYPOINTS and not keypoint_map and not fishnb_layout:
             notes.append("the dataset yaml names no keypoints (kpt_names): fishnb's order taken (mouth, eye, dorsal_fin, ventral_fin, caudal_fin)")
-    columns, unused = keypoint_columns(names, keypoint_map or {}, str(yaml_path or folder))
+    columns, unused = keypoint_columns(names, keypoint_map or {}, f"{yaml_path}, field 'kpt_names'" if "kpt_names" in data else str(yaml_path or folder))
     notes += keypoint_notes(columns, unused)
     sizes, items = {}, []
     for image in images:
-        if not image.is_file():
-            raise FishnbInputError(f"{yaml_path}: the image {image} it lists does not exist")
         if not fishnb_layout or image.parent not in sizes:  # fishnb's layout: one camera per side
             sizes[image.parent] = image_size(image)
         size = sizes[image.parent]
