@@ -37,7 +37,10 @@ def test_without_the_training_extra_one_line_names_the_install_command(monkeypat
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *rest: None if name == "torch" else found(name, *rest))
     assert main(["train", str(tmp_path / "labels.json"), "--out", str(tmp_path / "run")]) == 2
     error = capsys.readouterr().err.strip()
-    assert len(error.splitlines()) == 1 and "pip install -r fishnb/train/requirements.txt" in error and "torch" in error
+    assert len(error.splitlines()) == 1 and "torch" in error
+    assert 'pip install "fishnb[train]"' in error and "pip install -r fishnb/train/requirements.txt" in error  # a wheel, a checkout
+    root = Path(__file__).parents[1]
+    assert "\ntrain = [" in (root / "pyproject.toml").read_text() and (root / "fishnb" / "train" / "requirements.txt").is_file()  # the extra's name
     assert not (tmp_path / "run").exists()
 
 

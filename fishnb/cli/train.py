@@ -8,7 +8,11 @@ from fishnb.cli.fields import Flag, add_fields, field_values
 from fishnb.errors import FishnbInputError
 from fishnb.validate import number
 
-DESCRIPTION = """Fine-tune fishnb's detector and its keypoint stage on your own labelled fish, on a CPU in minutes.
+# ultralytics requires opencv-python, whose cv2 replaces fishnb's opencv-contrib-python-headless (the same folder): the
+# second command puts fishnb's back.  A checkout's pinned set installs a placeholder for opencv-python instead.
+WHEEL_INSTALL = 'pip install "fishnb[train]" && pip install --force-reinstall --no-deps opencv-contrib-python-headless'
+CHECKOUT_INSTALL = "pip install -r fishnb/train/requirements.txt"
+DESCRIPTION = f"""Fine-tune fishnb's detector and its keypoint stage on your own labelled fish, on a CPU in minutes.
 
 The loop:
   1. label a few hundred images in a tool you know: CVAT (export "COCO Keypoints 1.0"
@@ -40,7 +44,9 @@ of the image files). The summary gives the held-out box recall, the median keypo
 error per keypoint, the head-tail order, the learning curves and the seconds each
 phase was planned and took; its last line names the model folder, which
 fishnb detect --model, fishnb measure --model and the notebooks accept.
-Needs the training extra: pip install -r fishnb/train/requirements.txt"""
+Needs the training extra (PyTorch, ultralytics):
+  {WHEEL_INSTALL}
+  or in a fishnb checkout: {CHECKOUT_INSTALL}"""
 PARSER = dict(help="fine-tune the detector and keypoint stage on your own annotations (training extra)",
               description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
 # Fields of fishnb.train.finetune.TrainSettings, in the order of --help.
@@ -98,8 +104,8 @@ def run(args, timer) -> int:
 
     missing = [name for name in ("torch", "ultralytics", "onnx") if importlib.util.find_spec(name) is None]
     if missing:
-        raise FishnbInputError(f"training needs the training extra ({', '.join(missing)} missing): "
-                               "pip install -r fishnb/train/requirements.txt (from the fishnb repository's root)")
+        raise FishnbInputError(f"training needs the training extra ({', '.join(missing)} missing): {WHEEL_INSTALL} "
+                               f"(in a fishnb checkout: {CHECKOUT_INSTALL})")
     from fishnb.train.finetune import TrainSettings, starting_models, train_own
     from fishnb.train.summary import own_summary_lines
 
