@@ -6,7 +6,10 @@ file back, and every malformed entry must be refused naming the file, the
 entry and the field.  No torch needed.
 """
 
+import csv
 import json
+import re
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -28,6 +31,7 @@ from fishnb.formats import (
     write_yolo,
 )
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
+from fishnb.validate import image_size, read_image
 from tests.train_cases import toy_dataset
 
 SAMPLE_IMAGE = Path(__file__).parents[1] / "data" / "sample" / "sessions" / "images" / "left" / "s00_c0000_f00.jpg"
@@ -111,6 +115,28 @@ def test_cvat_export_layout_with_other_keypoint_names(tmp_path):
     assert any("no box" in note for note in back.notes)
 
 
+def test_cvat_subset_folders(tmp_path):
+    """CVAT's current export, images/<subset>/: the subset the JSON's name ends with first, else the one folder that holds the image."""
+    export = tmp_path / "export"
+    _image(export / "images" / "default" / "frame_000000.jpg", (100, 80))
+    _image(export / "images" / "train" / "a.jpg")
+    _image(export / "images" / "val" / "a.jpg", (80, 30))
+    (export / "annotations").mkdir()
+
+    def coco(name: str, file_name: str) -> Path:
+        path = export / "annotations" / name
+        path.write_text(json.dumps({"images": [{"id": 1, "file_name": file_name}], "annotations": [],
+                                    "categories": [{"id": 1, "keypoints": list(KEYPOINTS)}]}))
+        return path
+
+    item = read_annotations(coco("person_keypoints_default.json", "frame_000000.jpg")).images[0]
+    assert item.image == export / "images" / "default" / "frame_000000.jpg" and item.size == (100, 80)
+    assert read_annotations(coco("person_keypoints_val.json", "a.jpg")).images[0].size == (80, 30)
+    with pytest.raises(FishnbInputError, match=r"labels\.json, image 1 \(id 1\), field 'file_name': image 'a.jpg' is in 2 folders .* --images DIR"):
+        read_annotations(coco("labels.json", "a.jpg"))
+    assert read_annotations(coco("labels.json", "a.jpg"), images=export / "images" / "train").images[0].size == (64, 48)
+
+
 def test_coco_images_found_with_images_option(tmp_path):
     _image(tmp_path / "elsewhere" / "a.jpg")
     path = tmp_path / "labels.json"
@@ -132,6 +158,8 @@ GOOD_ANNOTATION = {"id": 7, "image_id": 1, "category_id": 1, "bbox": [1, 1, 10, 
     ({"bbox": [1, 1, 10]}, r"annotation 1 \(id 7\), field 'bbox': \[1, 1, 10\] is not \[x, y, width, height\]"),
     ({"bbox": [1, 1, -2, 5]}, r"annotation 1 \(id 7\), field 'bbox': width and height must not be negative"),
     ({"image_id": 3}, r"annotation 1 \(id 7\), field 'image_id': 3 is no image of the file"),
+    ({"image_id": [1]}, r"annotation 1 \(id 7\), field 'image_id': \[1\] is not an id"),
+    ({"category_id": {"id": 1}}, r"annotation 1 \(id 7\), field 'category_id': \{\"id\": 1\} is not an id"),
     ({"attributes": {"quality": "superb"}}, r"annotation 1 \(id 7\), field 'attributes.quality': quality 'superb' is not one of low, medium, high"),
     ({"attributes": ["quality"]}, r"annotation 1 \(id 7\), field 'attributes': an object"),
 ])
@@ -153,13 +181,44 @@ def test_malformed_coco_annotations_are_refused(tmp_path, change, message):
      r"image 1 \(id 1\): an image needs an 'id' and a 'file_name'"),
     ('{"images": [{"id": 1, "file_name": "a.png"}, {"id": 1, "file_name": "a.png"}], "annotations": [], '
      '"categories": [{"id": 1, "keypoints": ["mouth", "caudal_fin"]}]}', r"image 2 \(id 1\), field 'id': image id 1 is used twice"),
+    ('{"images": [{"id": [1], "file_name": "a.png"}], "annotations": [], "categories": [{"id": 1, "keypoints": ["mouth", "caudal_fin"]}]}',
+     r"image 1 \(id \[1\]\), field 'id': \[1\] is not an id"),
+    ('{"images": [], "annotations": [], "categories": [{"name": "fish"}]}', r"category 1: a category is an object with an 'id'"),
+    ('{"images": [], "annotations": [], "categories": [{"id": 1, "keypoints": "mouth"}]}', r"category 1 \(id 1\), field 'keypoints': a list"),
+    ('{"images": [], "annotations": [], "categories": [{"id": 1, "keypoints": ["snout", "tail"]}]}',
+     r"category 1 \(id 1\), field 'keypoints': no keypoint for fishnb's mouth among snout, tail"),
+    ('{"images": [], "annotations": [7], "categories": [{"id": 1, "keypoints": ["mouth", "caudal_fin"]}]}',
+     "annotation 1: an annotation is a JSON object"),
 ])
 def test_malformed_coco_files_are_refused(tmp_path, text, message):
     _image(tmp_path / "a.png")
     path = tmp_path / "bad.json"
     path.write_text(text)
-    with pytest.raises(FishnbInputError, match=message):
+    with pytest.raises(FishnbInputError, match=message) as caught:
         read_annotations(path)
+    assert str(path) in str(caught.value)
+
+
+def _turned_jpeg(path: Path, size=(40, 20)) -> Path:
+    """A JPEG stored ``size`` (width, height) wide with EXIF orientation 6: shown turned 90 degrees clockwise."""
+    ok, encoded = cv2.imencode(".jpg", np.full((size[1], size[0], 3), 90, np.uint8))
+    ifd = struct.pack("<H", 1) + struct.pack("<HHIHH", 0x0112, 3, 1, 6, 0) + struct.pack("<I", 0)  # one entry: Orientation, SHORT, 6
+    exif = b"Exif\x00\x00" + b"II*\x00" + struct.pack("<I", 8) + ifd
+    app1 = b"\xff\xe1" + struct.pack(">H", len(exif) + 2) + exif
+    path.write_bytes(encoded.tobytes()[:2] + app1 + encoded.tobytes()[2:])  # APP1 right after the start-of-image marker
+    return path
+
+
+def test_exif_orientation_gives_the_size_of_the_image_as_shown(tmp_path):
+    """The size a COCO file without width/height gets is the decoded image's, turned as the tools show it."""
+    image = _turned_jpeg(tmp_path / "turned.jpg")
+    assert image_size(image) == (20, 40) and read_image(image).shape[:2] == (40, 20)
+    path = tmp_path / "labels.json"
+    path.write_text(json.dumps({"images": [{"id": 1, "file_name": "turned.jpg"}], "categories": [{"id": 1, "keypoints": list(KEYPOINTS)}],
+                                "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [1, 1, 18, 38], "keypoints": [2, 3, 2] * 5}]}))
+    item = read_annotations(path).images[0]
+    assert item.size == (20, 40)
+    np.testing.assert_allclose(item.boxes_px, [[0.5, 0.5, 18.5, 38.5]])  # inside the upright image, so not clipped to 40 x 20's height
 
 
 # ---------------------------------------------------------------- YOLO-pose
@@ -211,6 +270,28 @@ def test_malformed_yolo_labels_are_refused(tmp_path, line, sidecar, message):
     (tmp_path / "ds" / "dataset.yaml").write_text(f"path: ''\ntrain: images\nkpt_shape: [5, 3]\nkpt_names: {{0: [{', '.join(KEYPOINTS)}]}}\n")
     with pytest.raises(FishnbInputError, match=message):
         read_annotations(tmp_path / "ds")
+
+
+YAML = f"path: ''\ntrain: images\nkpt_shape: [5, 3]\nkpt_names: {{0: [{', '.join(KEYPOINTS)}]}}\n"
+
+
+@pytest.mark.parametrize("yaml, listed, message", [
+    (YAML.replace("[5, 3]", "[5, 4]"), None, r"dataset\.yaml, field 'kpt_shape': \[5, 4\]; expected \[K, 3\]"),
+    (YAML.replace("[5, 3]", "[6, 3]"), None, r"dataset\.yaml, field 'kpt_names': .* does not name the 6 keypoints of kpt_shape"),
+    (YAML.replace("mouth", "snout"), None, r"dataset\.yaml, field 'kpt_names': no keypoint for fishnb's mouth among snout"),
+    (YAML.replace("train: images", "train: images/train"), None, r"dataset\.yaml, field 'train': 'images/train' is neither a folder nor a \.txt list"),
+    (YAML.replace("train: images", "train: [images, 7]"), None, r"dataset\.yaml, field 'train': a split is a folder"),
+    (YAML.replace("train: images", "train: list.txt"), "images/x.png\nimages/gone.png\n", r"list\.txt, line 2: no image 'images/gone.png'"),
+])
+def test_malformed_yolo_dataset_yamls_are_refused(tmp_path, yaml, listed, message):
+    _image(tmp_path / "ds" / "images" / "x.png")
+    (tmp_path / "ds" / "labels").mkdir(parents=True)
+    (tmp_path / "ds" / "dataset.yaml").write_text(yaml)
+    if listed:
+        (tmp_path / "ds" / "list.txt").write_text(listed)
+    with pytest.raises(FishnbInputError, match=message) as caught:
+        read_annotations(tmp_path / "ds")
+    assert str(tmp_path / "ds") in str(caught.value)
 
 
 def test_fishnb_dataset_reads_as_its_labels(tmp_path, rng):
@@ -271,11 +352,79 @@ labeled-data/tank1/img002.png,1,2,40,2,60,50,90,52,100,80
     (SINGLE.replace("coords,,,x,y,x,y,", "coords,,,x,y,x,z,"), r"line 3, column 7: coords 'z'"),
     (SINGLE.replace("img002", "img001"), r"line 5, column 1: the frame 'labeled-data/tank1/img001.png' is labelled twice"),
     (SINGLE.replace("img002", "img003"), r"line 5, column 1: image 'labeled-data/tank1/img003.png' not found"),
+    (SINGLE.replace("alice", ""), r"line 1: the scorer row names no scorer"),
+    (SINGLE.replace("bodyparts,,,snout,snout,eye,eye,tail,tail,ventral_fin,ventral_fin\n", ""), "no 'bodyparts' header row"),
+    (SINGLE.replace("coords,,,x,y,x,y,x,y,", "coords,,,x,y,x,y,x,x,"), r"line 3: individual 'fish', bodypart 'tail' has no y column"),
+    (SINGLE.replace("ventral_fin,ventral_fin", "ventral_fin"), r"line 2: the bodyparts row has 10 cells, the coords row 11"),
 ])
 def test_malformed_deeplabcut_files_are_refused(tmp_path, text, message):
     path = _dlc(tmp_path, text)
     with pytest.raises(FishnbInputError, match=message) as caught:
         read_annotations(path, parse_keypoint_map("mouth=snout,caudal_fin=tail"))
+    assert str(path) in str(caught.value)
+
+
+# ---------------------------------------------------------------- VIAME / DIVE
+
+VIAME_HEADER = ("# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier,4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),"
+                "8: Detection or Length Confidence,9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs or Attributes\n")
+# The keypoint fields as DIVE's parser matches them (decimal numbers, no exponent).
+DIVE_KEYPOINT = re.compile(r"^\(kp\) (\S+) (-?[0-9]+\.*-?[0-9]*) (-?[0-9]+\.*-?[0-9]*)$")
+
+
+def test_viame_round_trip_keeps_all_five_keypoints(tmp_path, labelled):
+    """Every keypoint, hidden ones and missing ones, boxes and quality back exactly; numbers written as DIVE parses them."""
+    path = write_viame_detections(labelled, tmp_path / "pics" / "pre.csv")
+    back = read_annotations(path)
+    assert back.kind == "viame" and annotation_kind(path) == "viame" and back.notes == []
+    assert [item.image for item in back.images] == [item.image for item in labelled[:2]]  # found beside the CSV
+    _assert_same(labelled[:2], back.images, atol=0, scores=False)  # a person's fish come back with score 1
+    rows = list(csv.reader(path.read_text().splitlines()))[1:]
+    assert [cell.split()[1] for cell in rows[0] if cell.startswith("(kp)")] == ["head", "eye", "ventral_fin", "tail"]  # dorsal fin missing
+    assert all(DIVE_KEYPOINT.match(cell) for row in rows for cell in row if cell.startswith("(kp)"))
+
+
+def test_dive_export_with_head_and_tail_only(tmp_path):
+    """What DIVE exports after a correction: integer boxes, head and tail, its metadata row and its own attributes."""
+    _image(tmp_path / "frames" / "f1.png", (100, 80))
+    _image(tmp_path / "frames" / "f2.png", (100, 80))
+    path = tmp_path / "corrected.csv"
+    path.write_text(VIAME_HEADER + '# metadata,"exported_by: ""dive:python"""\n'
+                    "1,f1.png,0,10,20,60,40,1,-1,fish,1,(atr) quality medium,(trk-atr) tank 3,(kp) head 12 30,(kp) tail 58 31\n"
+                    "2,f2.png,1,0,0,0,0,0.5,-1,fish,0.5,(kp) tail 40 41,(kp) fin 20 20\n")
+    back = read_annotations(path, images=tmp_path / "frames")
+    first, second = back.images
+    np.testing.assert_allclose(first.boxes_px, [[10, 20, 60, 40]])
+    np.testing.assert_allclose(first.keypoints_px[0], [[12, 30]] + [[np.nan, np.nan]] * 3 + [[58, 31]])
+    assert first.visibility.tolist() == [[2, 0, 0, 0, 2]] and first.quality.tolist() == [1] and first.score.tolist() == [1.0]
+    assert second.visibility.tolist() == [[0, 0, 0, 0, 2]] and second.quality.tolist() == [-1] and second.score.tolist() == [0.5]
+    assert any("no eye, dorsal_fin, ventral_fin in the file" in note for note in back.notes)
+    assert any("left out (not fishnb's): fin" in note for note in back.notes) and any("no box" in note for note in back.notes)
+    mapped = read_annotations(path, parse_keypoint_map("dorsal_fin=fin"), images=tmp_path / "frames")
+    np.testing.assert_allclose(mapped.images[1].keypoints_px[0, 2], [20, 20])
+
+
+VIAME_ROW = "1,a.png,0,1,1,10,10,0.9,-1,fish,0.9,(kp) head 2 5,(kp) tail 9 5"
+
+
+@pytest.mark.parametrize("row, message", [
+    (VIAME_ROW.replace("a.png", ""), r"line 2, column 2 \(image\): empty"),
+    (VIAME_ROW.replace("a.png", "b.png"), r"line 2, column 2 \(image\): image 'b.png' not found"),
+    (VIAME_ROW.replace(",0.9,-1", ",high,-1"), r"line 2, column 8 \(confidence\): 'high' is not a number"),
+    (VIAME_ROW.replace("(kp) tail 9 5", "(kp) tail 9"), r"line 2, column 13: '\(kp\) tail 9' is not '\(kp\) NAME X Y'"),
+    (VIAME_ROW + ",(atr) quality superb", r"line 2, field '\(atr\) quality': quality 'superb' is not one of low, medium, high"),
+    (VIAME_ROW + ",(atr) hidden_keypoints eye", r"line 2, field '\(atr\) hidden_keypoints': 'eye' is no keypoint of the row"),
+    (VIAME_ROW.replace(",1,1,10,10,", ",1,1,,10,"), r"line 2, columns 4-7 \(box\): give all four"),
+    (VIAME_ROW.replace(",1,1,10,10,", ",10,1,1,10,"), r"line 2, columns 4-7 \(box\): the bottom-right corner \(1, 10\) lies left of"),
+    ("1,a.png,0,,,,,0.9,-1,fish,0.9,(kp) fin 2 5", r"line 2: neither a box \(columns 4-7\) nor a keypoint"),
+    ("1,a.png,0,1,1,10,10", r"line 2: 7 fields; a VIAME CSV row has at least 9"),
+])
+def test_malformed_viame_rows_are_refused(tmp_path, row, message):
+    _image(tmp_path / "a.png")
+    path = tmp_path / "bad.csv"
+    path.write_text(VIAME_HEADER + row + "\n")
+    with pytest.raises(FishnbInputError, match=message) as caught:
+        read_annotations(path)
     assert str(path) in str(caught.value)
 
 
@@ -360,6 +509,23 @@ def test_quality_sidecars_are_for_coco_and_deeplabcut(tmp_path, labelled):
 # ---------------------------------------------------------------- recognising, keypoint maps
 
 
+def test_a_mapped_keypoint_the_file_lacks_is_refused(tmp_path, labelled):
+    """--keypoint-map mouth=nose on a file with neither 'nose' nor 'mouth': refused in every format, naming the file and where
+    its keypoint names are."""
+    coco = write_coco(labelled, tmp_path / "labels.json")
+    coco.write_text(coco.read_text().replace('"mouth"', '"snout"'))
+    yaml = write_yolo(labelled, tmp_path / "yolo")
+    yaml.write_text(yaml.read_text().replace("mouth", "snout"))
+    cases = [(coco, r"category 1 \(id 1\), field 'keypoints'"),
+             (tmp_path / "yolo", r"dataset\.yaml, field 'kpt_names'"),
+             (_dlc(tmp_path, SINGLE), r"line 2 \(bodyparts\)"),
+             (write_viame_detections(labelled, tmp_path / "pics" / "pre.csv"), r"pre\.csv, its \(kp\) fields")]
+    for path, where in cases:
+        with pytest.raises(FishnbInputError, match=where + r": no keypoint 'nose' \(--keypoint-map mouth=nose\); its keypoints are ") as caught:
+            read_annotations(path, parse_keypoint_map("mouth=nose"))
+        assert str(path) in str(caught.value)
+
+
 def test_unknown_inputs_and_keypoint_maps_are_refused(tmp_path):
     (tmp_path / "notes.txt").write_text("hello\n")
     with pytest.raises(FishnbInputError, match="not an annotation file fishnb recognises"):
@@ -400,13 +566,13 @@ def test_prelabels_round_trip_through_every_format(tmp_path):
     _assert_same(labelled, read_annotations(write_coco(labelled, tmp_path / "new" / "pre.json")).images)
     write_yolo(labelled, tmp_path / "yolo")
     _assert_same(labelled, read_annotations(tmp_path / "yolo").images, atol=1e-6, scores=False)
-    viame = read_viame(write_viame_detections(labelled, tmp_path / "pre.csv"))
-    assert viame["image"].tolist() == ["a.png", "b.png"] and viame["frame"].tolist() == [0, 1] and viame["track"].tolist() == [1, 2]
-    np.testing.assert_allclose(viame[["tl_x", "tl_y", "br_x", "br_y"]].to_numpy(), table[["x1", "y1", "x2", "y2"]].to_numpy(), atol=1e-3)
-    np.testing.assert_allclose(viame[["head_u", "head_v", "tail_u", "tail_v"]].to_numpy(),
-                               table[["mouth_u", "mouth_v", "caudal_fin_u", "caudal_fin_v"]].to_numpy(), atol=1e-3)
-    np.testing.assert_allclose(viame["confidence"], table["score"], atol=1e-4)
-    assert viame["attributes"].tolist() == [{"quality": "high"}, {}]
+    path = write_viame_detections(labelled, tmp_path / "pre.csv")
+    back = read_annotations(path)
+    assert back.kind == "viame" and back.notes == []
+    _assert_same(labelled[:2], back.images, atol=0)  # exactly; the image without fish has no row in a VIAME CSV
+    viame = read_viame(path)
+    assert viame["image"].tolist() == ["new/a.png", "new/b.png"] and viame["frame"].tolist() == [0, 1] and viame["track"].tolist() == [1, 2]
+    assert viame["attributes"].tolist() == [{"quality": "high", "hidden_keypoints": "dorsal_fin"}, {"hidden_keypoints": "dorsal_fin"}]
 
 
 @pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason="no sample images")

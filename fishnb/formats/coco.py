@@ -13,15 +13,17 @@ keypoint that was not labelled (its ``x, y`` are ignored), 1 labelled but
 hidden, 2 visible.  Every category with a ``keypoints`` list is a kind of
 fish (its names map to fishnb's, :func:`fishnb.formats.annotations.keypoint_columns`);
 annotations of other categories are left out.  ``file_name`` is looked up
-relative to the JSON's folder, its ``images/`` subfolder, the ``images/``
-folder beside it (CVAT's export puts the JSON in ``annotations/``) and
-``--images DIR``.  An optional attribute ``quality`` (``low``, ``medium``,
+relative to ``--images DIR``, the JSON's folder, its ``images/`` subfolder,
+the ``images/`` folder beside it (CVAT's export puts the JSON in
+``annotations/``) and then the subset folders of these ``images/`` folders
+(CVAT's ``images/<subset>/``): the one the JSON's name ends with
+(``person_keypoints_<subset>.json``) first, else the only one that holds
+the image.  An optional attribute ``quality`` (``low``, ``medium``,
 ``high``) is the fish's quality class, or a quality sidecar gives it
 (:mod:`fishnb.formats.annotations`); ``score`` marks a prediction.
 """
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +41,7 @@ from fishnb.formats.annotations import (
     keypoint_notes,
     labelled_image,
     quality_index,
+    relative_name,
     with_quality_sidecar,
 )
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
@@ -69,6 +72,13 @@ def _entry_name(kind: str, index: int, entry: dict) -> str:
     return f"{kind} {index + 1}" + (f" (id {entry['id']})" if isinstance(entry, dict) and "id" in entry else "")
 
 
+def _id(value, where: str, field_name: str):
+    """An id as COCO gives it (a number or a string; None where there is none), else an error naming the field."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float, str))):
+        raise FishnbInputError(f"{where}, field {field_name!r}: {json.dumps(value)} is not an id (a number or a string)")
+    return value
+
+
 def _categories(path: Path, data: dict, keypoint_map: dict) -> tuple[dict, list[str]]:
     """``{category id: keypoint columns}`` of the categories with keypoints, and the notes on their names."""
     columns, notes = {}, []
@@ -81,8 +91,8 @@ def _categories(path: Path, data: dict, keypoint_map: dict) -> tuple[dict, list[
             continue
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             raise FishnbInputError(f"{where}, field 'keypoints': a list of keypoint names")
-        found, unused = keypoint_columns(names, keypoint_map, where)
-        columns[category["id"]] = (found, len(names))
+        found, unused = keypoint_columns(names, keypoint_map, f"{where}, field 'keypoints'")
+        columns[_id(category["id"], where, "id")] = (found, len(names))
         notes += keypoint_notes(found, unused)
     if not columns:
         raise FishnbInputError(f"{path}: no category with 'keypoints'; export 'COCO Keypoints' (CVAT) rather than plain COCO boxes")
@@ -124,21 +134,30 @@ def _fish(path: Path, index: int, entry: dict, columns: np.ndarray, count: int) 
     return fish
 
 
+def _image_folders(path: Path, folders: list[Path]) -> tuple[list[Path], list[Path]]:
+    """Where the images of a COCO file are looked for (module docstring): the folders in order, then the subset
+    folders where only one may hold an image."""
+    roots = [path.parent / "images", path.parent.parent / "images"]
+    subsets = [sub for root in roots if root.is_dir() for sub in sorted(root.iterdir()) if sub.is_dir()]
+    own = [sub for sub in subsets if path.stem.endswith(f"_{sub.name}")]
+    return [*folders, path.parent, *roots, *own], subsets
+
+
 def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, folders: list[Path] = (), quality: QualitySidecar | None = None) -> Annotations:
     """The images and fish of a COCO keypoints JSON (module docstring); ``folders`` are searched for the images first;
     ``quality``: a quality sidecar's classes for its fish."""
     path = Path(path)
     data = _load(path)
     columns, notes = _categories(path, data, keypoint_map or {})
-    search = [*folders, path.parent, path.parent / "images", path.parent.parent / "images"]
+    search, subsets = _image_folders(path, folders)
     images, order, names = {}, [], []
     for i, entry in enumerate(data["images"]):
         where = f"{path}, {_entry_name('image', i, entry)}"
         if not isinstance(entry, dict) or "id" not in entry or not isinstance(entry.get("file_name"), str):
             raise FishnbInputError(f"{where}: an image needs an 'id' and a 'file_name'")
-        if entry["id"] in images:
+        if _id(entry["id"], where, "id") in images:
             raise FishnbInputError(f"{where}, field 'id': image id {entry['id']} is used twice")
-        file = find_image(entry["file_name"], search, f"{where}, field 'file_name'")
+        file = find_image(entry["file_name"], search, f"{where}, field 'file_name'", subsets)
         if "width" in entry and "height" in entry:
             size = (int(json_number(entry["width"], where, "width")), int(json_number(entry["height"], where, "height")))
         else:
@@ -151,10 +170,10 @@ def read_coco(path: str | Path, keypoint_map: dict[str, str] | None = None, fold
         if not isinstance(entry, dict):
             raise FishnbInputError(f"{path}, annotation {i + 1}: an annotation is a JSON object")
         where = f"{path}, {_entry_name('annotation', i, entry)}"
-        if entry.get("category_id") not in columns:
+        if _id(entry.get("category_id"), where, "category_id") not in columns:
             skipped += 1
             continue
-        if entry.get("image_id") not in images:
+        if _id(entry.get("image_id"), where, "image_id") not in images:
             raise FishnbInputError(f"{where}, field 'image_id': {json.dumps(entry.get('image_id'))} is no image of the file")
         found, count = columns[entry["category_id"]]
         images[entry["image_id"]][2].append(_fish(path, i, entry, found, count))
@@ -175,8 +194,7 @@ def coco_document(images: list[LabelledImage], folder: Path) -> dict:
                 "images": [], "annotations": [],
                 "categories": [{"id": 1, "name": "fish", "supercategory": "fish", "keypoints": list(KEYPOINTS), "skeleton": SKELETON}]}
     for image_id, item in enumerate(images, 1):
-        name = Path(os.path.relpath(Path(item.image).resolve(), folder.resolve())).as_posix()
-        document["images"].append({"id": image_id, "file_name": name, "width": int(item.size[0]), "height": int(item.size[1])})
+        document["images"].append({"id": image_id, "file_name": relative_name(item.image, folder), "width": int(item.size[0]), "height": int(item.size[1])})
         for n in range(len(item)):
             x1, y1, x2, y2 = (float(v) for v in item.boxes_px[n])
             keypoints = []
