@@ -2,6 +2,7 @@
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from fishnb.keypoints import KEYPOINTS
 from fishnb.plotting.axes import figure_axes
@@ -10,6 +11,7 @@ from fishnb.plotting.axes import figure_axes
 QUALITY_COLOURS = {"low": "#d62728", "medium": "#ff7f0e", "high": "#2ca02c"}
 UNKNOWN_QUALITY_COLOUR = "#7f7f7f"
 KEYPOINT_MARKERS = {"mouth": "o", "eye": "*", "dorsal_fin": "^", "ventral_fin": "v", "caudal_fin": "s"}
+PLAIN = FuncFormatter(lambda value, _: f"{value:g}")  # tick labels of a log axis as plain numbers
 
 
 def plot_detections(image, detections, ax=None, title: str | None = None, min_keypoint_conf: float = 0.5):
@@ -135,6 +137,8 @@ def plot_learning_curves(detector=None, keypoints=None, group: str | None = None
             if column in detector:
                 ax.plot(detector["epoch"], detector[column], marker=".", label=label)
         ax.set_xlabel("epoch")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_ylabel("recall, mAP50 (0-1)")
         ax.set_ylim(0, 1)
         ax.set_title("detector, held-out crops", fontsize=9)
         ax.legend(fontsize=8)
@@ -147,13 +151,18 @@ def plot_learning_curves(detector=None, keypoints=None, group: str | None = None
         x = keypoints["elapsed_seconds"] / 60 if timed else keypoints["epoch"]
         ax.plot(x, keypoints[f"median_error_px_{group}"], marker=".", color="tab:red", label=f"median error, {group} fish")
         ax.set_xlabel("training time (min)" if timed else "epoch")
-        ax.set_ylabel("px (full resolution)")
+        if not timed:
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_ylabel("median error (px, full size)")
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(PLAIN)  # 5, 6, 10 px rather than 5x10^0
+        ax.yaxis.set_minor_formatter(PLAIN)
         twin = ax.twinx()
         twin.plot(x, 100 * keypoints[f"head_tail_right_{group}"].astype(float), marker=".", color="tab:green", label="head-tail right")
         twin.set_ylabel("head-tail order right (%)")
         ax.set_title("keypoint stage, held-out fish", fontsize=9)
-        ax.legend(handles=ax.get_lines() + twin.get_lines(), fontsize=8)
+        # below the panel: the falling error and the rising order fill its corners
+        ax.legend(handles=ax.get_lines() + twin.get_lines(), fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
     fig.tight_layout()
     return fig
 
