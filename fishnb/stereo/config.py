@@ -7,6 +7,8 @@ from fishnb.geometry.epipolar import DEPTH_RANGE_MM
 from fishnb.stereo.filters import MeasurementFilters
 
 COMPONENTS = ("Qu", "Te", "Di")
+# The [Qu]/[Di] thresholds are MeasurementFilters' (the paper's); the config only names them for its flags.
+_PAPER_FILTERS = MeasurementFilters()
 
 
 @dataclass(frozen=True)
@@ -59,12 +61,12 @@ class PipelineConfig:
     across_min_gain: float = 0.05  # leave the curve (<= band_px) only where that raises the correlation by this much
     min_curve_score: float = 0.8  # the curve search keeps the detector's keypoint below this correlation
     # Filters.
-    min_quality: str = "high"
-    min_aspect: float = 1.5
-    min_axis_angle_deg: float = 45.0
+    min_quality: str = _PAPER_FILTERS.min_quality
+    min_aspect: float = _PAPER_FILTERS.min_box_aspect
+    min_axis_angle_deg: float = _PAPER_FILTERS.min_direction_angle_deg
     # Beyond the paper: drop matches whose five keypoints do not meet in 3D
     # (RMS reprojection error above this, px; VIAME uses 20).  None = off.
-    max_reprojection_px: float | None = None
+    max_reprojection_px: float | None = _PAPER_FILTERS.max_reprojection_px
     # Triangulation: polish each 3D keypoint on its reprojection error.
     refine_points: bool = False
 
