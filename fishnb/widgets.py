@@ -14,6 +14,11 @@ import ipywidgets as widgets
 import matplotlib.pyplot as plt
 from matplotlib.container import Container
 
+from fishnb.geometry.epipolar import DISPLAY_DEPTH_RANGE_MM
+
+# The depths (mm: first, last, count) the calibration explorers evaluate a rig's errors at.
+CALIBRATION_DEPTHS_MM = (20.0, 500.0, 25)
+
 
 def _agg_canvas(figure):
     """The figure's Agg canvas (the inline backend's already; any other backend's figure gets one)."""
@@ -149,7 +154,7 @@ def tilted_normal(tilt_x_deg: float, tilt_y_deg: float):
     return np.array([n[0] * np.cos(ay) + n[2] * np.sin(ay), n[1], -n[0] * np.sin(ay) + n[2] * np.cos(ay)])
 
 
-def epipolar_explorer(rig, uv_left, depth_range_mm=(20.0, 1000.0)) -> widgets.VBox:
+def epipolar_explorer(rig, uv_left, depth_range_mm=DISPLAY_DEPTH_RANGE_MM) -> widgets.VBox:
     """Sliders for glass distance, thickness and tilt; the epipolar curves of ``uv_left`` are redrawn.
 
     The curves of the rig as given stay in grey for comparison: they, the
@@ -194,7 +199,7 @@ def length_bias_explorer(rig, depths_mm=None, lateral=None, fish_length_mm: floa
     from fishnb import plotting
     from fishnb.calibration import sensitivity
 
-    depths_mm = np.linspace(20.0, 500.0, 25) if depths_mm is None else depths_mm
+    depths_mm = np.linspace(*CALIBRATION_DEPTHS_MM) if depths_mm is None else depths_mm
     lateral = np.linspace(-0.4, 0.4, 21) if lateral is None else lateral
     controls = {
         "distance_error_mm": widgets.FloatSlider(value=1.0, min=-5.0, max=5.0, step=0.25, description="distance mm"),
@@ -246,7 +251,7 @@ def error_budget_explorer(rig, covariance, depths_mm=None, n_shots: int = 15, fi
     from fishnb import plotting
     from fishnb.calibration import sensitivity
 
-    depths_mm = np.linspace(20.0, 500.0, 25) if depths_mm is None else depths_mm
+    depths_mm = np.linspace(*CALIBRATION_DEPTHS_MM) if depths_mm is None else depths_mm
     controls = {
         "keypoint_sd_px": widgets.FloatSlider(value=1.0, min=0.0, max=6.0, step=0.25, description="keypoints px"),
         "shots": widgets.IntSlider(value=n_shots, min=4, max=60, step=1, description="calib. shots"),

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fishnb.geometry.pinhole import FIT_DEPTH_RANGE_MM
 from fishnb.geometry.polynomial import project_polynomial
 from fishnb.geometry.port import backproject, project
 
@@ -30,7 +31,7 @@ def time_call(fn, *args, repeat: int = 3) -> tuple[float, float, object]:
     return first, best, result
 
 
-def water_points_with_pixels(camera, port, n_points: int, depth_range_mm=(40.0, 400.0), seed: int = 0):
+def water_points_with_pixels(camera, port, n_points: int, depth_range_mm=FIT_DEPTH_RANGE_MM, seed: int = 0):
     """Random pixels over the image, and the water points at random depths behind the glass that they see."""
     rng = np.random.default_rng(seed)
     width, height = camera.size

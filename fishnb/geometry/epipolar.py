@@ -19,7 +19,10 @@ from jaxtyping import Array, Bool, Float
 from fishnb.geometry.camera import Camera
 from fishnb.geometry.port import FlatPort, backproject, project
 
+# The depths an epipolar curve is searched over when matching and refining: all a tank could hold.
 DEPTH_RANGE_MM = (10.0, 1500.0)
+# The depths the figures and widgets draw an epipolar curve over: the part a reader can see bend.
+DISPLAY_DEPTH_RANGE_MM = (20.0, 1000.0)
 N_SAMPLES = 512
 
 

@@ -20,9 +20,12 @@ from fishnb.geometry.camera import Camera, project_in_air
 from fishnb.geometry.port import FlatPort, backproject
 from fishnb.geometry.rotation import matrix_to_rotvec, rotvec_to_matrix
 
+# The working volume a pinhole is fitted (and compared) over: depths behind the glass, as the synthetic fish swim.
+FIT_DEPTH_RANGE_MM = (40.0, 400.0)
+
 
 def working_volume_points(
-    camera: Camera, port: FlatPort, depth_range_mm=(40.0, 400.0), n_pixels=(16, 13), n_depths: int = 6
+    camera: Camera, port: FlatPort, depth_range_mm=FIT_DEPTH_RANGE_MM, n_pixels=(16, 13), n_depths: int = 6
 ) -> tuple[Float[Array, "m 3"], Float[Array, "m 2"], Array]:
     """Water points on a pixel grid at several depths behind the glass, their exact pixels and a validity mask."""
     width, height = camera.size
@@ -57,7 +60,7 @@ class PinholeFit(eqx.Module):
 
 @eqx.filter_jit
 def fit_underwater_pinhole(
-    camera: Camera, port: FlatPort, depth_range_mm=(40.0, 400.0), max_steps: int = 200
+    camera: Camera, port: FlatPort, depth_range_mm=FIT_DEPTH_RANGE_MM, max_steps: int = 200
 ) -> PinholeFit:
     """Best pinhole camera (5 distortion terms) for the refractive ``camera`` + ``port`` over a volume.
 

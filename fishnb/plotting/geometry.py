@@ -3,6 +3,7 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
+from fishnb.geometry.epipolar import DISPLAY_DEPTH_RANGE_MM
 from fishnb.plotting.axes import figure_axes
 
 
@@ -85,7 +86,7 @@ def plot_axial_crossings(rig, side: str = "left", n_pixels: int = 60, ax=None):
     return fig
 
 
-def plot_epipolar_curves(rig, uv_left, depth_range_mm=(20.0, 1000.0), ax=None, colours=None):
+def plot_epipolar_curves(rig, uv_left, depth_range_mm=DISPLAY_DEPTH_RANGE_MM, ax=None, colours=None):
     """Epipolar curves in the right image of left pixels, with the straight chords for comparison.
 
     Through glass the "line" bends; the inset numbers give the largest
