@@ -3,7 +3,7 @@
 import numpy as np
 
 from fishnb.keypoints import CAUDAL, MOUTH, QUALITY_UNKNOWN, axis_angle_deg, fish_length, quality_names
-from fishnb.padding import pad_rows, padded_size
+from fishnb.padding import pad_rows, padded_multiple, padded_size
 
 
 def test_fish_length_is_mouth_to_caudal_fin_over_any_batch():
@@ -32,3 +32,7 @@ def test_shape_buckets_are_powers_of_the_growth_factor_above_the_minimum():
     assert [padded_size(n, 256, growth=4) for n in (1, 256, 257, 5000)] == [256, 256, 1024, 16384]
     padded = pad_rows(np.ones((3, 2)), 8, fill=-1.0)
     assert padded.shape == (8, 2) and (padded[:3] == 1).all() and (padded[3:] == -1).all()
+
+
+def test_chunk_buckets_are_whole_chunks_at_least_one():
+    assert [padded_multiple(n, 8) for n in (0, 1, 8, 9, 17)] == [8, 8, 8, 16, 24]

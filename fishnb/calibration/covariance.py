@@ -42,6 +42,7 @@ from fishnb.geometry.camera import Camera
 from fishnb.geometry.port import FlatPort, project
 from fishnb.geometry.rotation import perturb_unit, rotvec_to_matrix
 from fishnb.geometry.triangulate import triangulate
+from fishnb.padding import padded_multiple
 
 FULL = refractive.Options(free_intrinsics=True)
 PARAMETER_NAMES = FULL.shared_names()
@@ -201,7 +202,7 @@ def in_air_covariance(camera: Camera, uv_px: np.ndarray, poses: np.ndarray, boar
     compilation serves every session of similar size.
     """
     n = len(uv_px)
-    total = refractive.padded_length(n)
+    total = padded_multiple(n, refractive.VIEW_BUCKET)
     pad = lambda a: np.concatenate([a, np.repeat(a[:1], total - n, axis=0)])
     intrinsics = jnp.asarray(refractive.stacked_intrinsics(camera)[0])
     values, jac_kappa, jac_pose = (np.asarray(a)[:n] for a in _in_air_jacobians(camera, intrinsics, jnp.asarray(pad(poses)), jnp.asarray(pad(uv_px)), jnp.asarray(board_points)))

@@ -46,6 +46,7 @@ from jaxtyping import Array, Bool, Float
 from fishnb.geometry.camera import Camera
 from fishnb.geometry.port import FlatPort, project
 from fishnb.geometry.rotation import matrix_to_rotvec, perturb_unit, rotvec_to_matrix
+from fishnb.padding import padded_multiple
 
 VIEW_BUCKET = 8
 INVALID_RESIDUAL_PX = 1000.0  # a corner that cannot be projected (e.g. glass beyond the board)
@@ -95,19 +96,15 @@ class Views(NamedTuple):
     anchor: Float[ArrayLike, "v 6"]  # pose that pins a padding view
 
 
-def padded_length(n_views: int) -> int:
-    return -(-n_views // VIEW_BUCKET) * VIEW_BUCKET
-
-
 def pad_poses(poses: np.ndarray, total: int) -> np.ndarray:
     """Pose vectors ``(v, 6)`` padded to ``total`` rows with copies of the first."""
     return np.concatenate([poses, np.tile(poses[:1], (total - len(poses), 1))])
 
 
 def pad_views(uv_px: np.ndarray, seen: np.ndarray, poses: np.ndarray, total: int | None = None) -> Views:
-    """Views ``(v, 2, k, 2)`` padded to ``total`` (default :func:`padded_length`); padding is pinned at ``poses[0]``."""
+    """Views ``(v, 2, k, 2)`` padded to ``total`` (default: a multiple of ``VIEW_BUCKET``); padding is pinned at ``poses[0]``."""
     n = uv_px.shape[0]
-    extra = (padded_length(n) if total is None else total) - n
+    extra = (padded_multiple(n, VIEW_BUCKET) if total is None else total) - n
     pad = lambda a, value: np.concatenate([a, np.full((extra, *a.shape[1:]), value, a.dtype)])
     uv = np.where(seen[:, :, None, None], uv_px, 0.0)
     return Views(

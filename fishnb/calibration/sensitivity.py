@@ -32,6 +32,7 @@ from fishnb.geometry import uncertainty as propagation
 from fishnb.geometry.port import FlatPort
 from fishnb.geometry.rotation import perturb_unit
 from fishnb.geometry.triangulate import triangulate
+from fishnb.padding import padded_multiple
 from fishnb.rig import StereoRig
 
 # The parameters of the calibration covariance in three groups, for an error budget.
@@ -160,7 +161,7 @@ def _end_jacobians(model: RigModel, theta, uv_left: np.ndarray, uv_right: np.nda
     with copies of its last fish, so that the shape never changes.
     """
     n = len(uv_left)
-    size = max(-(-n // JACOBIAN_CHUNK), 1) * JACOBIAN_CHUNK
+    size = padded_multiple(n, JACOBIAN_CHUNK)
     fill = np.minimum(np.arange(size), max(n - 1, 0))
     left, right = (np.asarray(uv, float)[fill] if n else np.zeros((size, 2, 2)) for uv in (uv_left, uv_right))
     chunks = [_chunk_jacobians(model, theta, left[i:i + JACOBIAN_CHUNK], right[i:i + JACOBIAN_CHUNK]) for i in range(0, size, JACOBIAN_CHUNK)]

@@ -26,7 +26,6 @@ close to -1, and only the growth rate over the sessions is known.
 ``warnings``; :class:`LinearFit` then is the honest summary.
 """
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -37,7 +36,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from fishnb.padding import padded_size
+from fishnb.padding import padded_multiple, padded_size
 
 PARAMETERS = ("L_inf_mm", "k_per_day", "t0_day")
 PAD_SESSIONS = 8
@@ -125,7 +124,7 @@ def fit_rows(day, length_mm, sd_mm, mask=None):
     if mask is not None:
         weight = np.where(mask, weight, 0.0)
     weight = np.where(np.isfinite(weight) & np.isfinite(length_mm), weight, 0.0)
-    padded = PAD_SESSIONS * max(1, math.ceil(n / PAD_SESSIONS))
+    padded = padded_multiple(n, PAD_SESSIONS)
     # Extra rows repeat the first (a vmapped while loop runs until its slowest row is done).
     extra = np.zeros(padded_size(rows, MIN_ROWS) - rows, int)
     pad = lambda values: np.pad(np.concatenate([values, values[extra]]), ((0, 0), (0, padded - n)))

@@ -29,7 +29,7 @@ import numpy as np
 from fishnb.calibration.covariance import point_at, rig_covariance, rig_model, rig_parameters
 from fishnb.geometry import uncertainty as propagation
 from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH
-from fishnb.padding import pad_rows
+from fishnb.padding import pad_rows, padded_multiple
 
 # The detector without the keypoint stage sees the image at 0.42x (2.4 image px
 # per network px), and its keypoints miss by a share of the fish's size that
@@ -118,7 +118,7 @@ def fish_uncertainty(rig, uv_left: np.ndarray, uv_right: np.ndarray, sd_left_px:
     (the last padded), so that one compilation serves every pair.
     """
     m = len(uv_left)
-    size = max(CHUNK_FISH, -(-m // CHUNK_FISH) * CHUNK_FISH)
+    size = padded_multiple(m, CHUNK_FISH)
     left, right = (pad_rows(np.nan_to_num(np.asarray(uv, float)), size) for uv in (uv_left, uv_right))
     sd_left, sd_right = (pad_rows(np.asarray(sd, float), size, fill=1.0) for sd in (sd_left_px, sd_right_px))
     calibration = _calibration_of(rig)
