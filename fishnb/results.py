@@ -13,7 +13,7 @@ import pandas as pd
 
 from fishnb import plotting
 from fishnb.evaluate import ABLATION_COLUMNS
-from fishnb.growth.curves import growth_curves, length_distributions
+from fishnb.growth.curves import growth_curves, length_distributions, parameter_cloud
 from fishnb.growth.report import OUTPUT_FILES, growth_fit_dict, report_markdown, sessions_table
 from fishnb.output import save_figure, write_json, write_table, write_text
 
@@ -49,7 +49,7 @@ def write_growth_outputs(analysis, out: str | Path) -> dict:
         "Length distributions per session": (distributions, plotting.plot_session_distributions(length_distributions(analysis))),
     }
     if analysis.overall.von_bertalanffy is not None and analysis.overall.von_bertalanffy.bootstrap is not None:
-        figures["L_inf and k: how well they are separated"] = (parameters, plotting.plot_growth_parameters(analysis.overall.von_bertalanffy))
+        figures["L_inf and k: how well they are separated"] = (parameters, plotting.plot_growth_parameters(parameter_cloud(analysis.overall.von_bertalanffy)))
     for title, (name, figure) in figures.items():
         paths[name] = save_figure(figure, out / name, dpi=110)
         plt.close(figure)

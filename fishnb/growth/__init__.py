@@ -8,7 +8,9 @@ distributions, von Bertalanffy and linear fits, anomalies, group comparison)
 from fishnb.growth.analysis import GroupGrowth, GrowthAnalysis, GrowthOptions, analyse_growth, fit_group
 from fishnb.growth.anomalies import Anomaly, find_anomalies
 from fishnb.growth.compare import compare_groups
-from fishnb.growth.curves import GroupCurves, LengthDistributions, SessionLengths, group_curves, growth_curves, length_distributions
+from fishnb.growth.curves import (
+    GroupCurves, LengthDistributions, ParameterCloud, SessionLengths, group_curves, growth_curves, length_distributions, parameter_cloud,
+)
 from fishnb.growth.fit import (
     PARAMETERS, GrowthFit, IdentifiabilityLimits, LinearFit, fit_linear, fit_von_bertalanffy, von_bertalanffy_mm,
 )
@@ -23,9 +25,9 @@ from fishnb.stereo.filters import MeasurementFilters
 
 __all__ = [
     "PARAMETERS", "Anomaly", "GroupCurves", "GroupGrowth", "GrowthAnalysis", "GrowthFit", "GrowthOptions", "IdentifiabilityLimits", "LengthDistributions",
-    "LinearFit", "MeasurementFilters", "MeasurementSimulation", "SessionLengths", "SessionOptions", "Sessions", "TrackOptions",
+    "LinearFit", "MeasurementFilters", "MeasurementSimulation", "ParameterCloud", "SessionLengths", "SessionOptions", "Sessions", "TrackOptions",
     "analyse_growth", "apply_filters", "check_measurements", "clip_centres", "compare_groups", "find_anomalies", "fit_group", "fit_lines",
     "fit_linear", "fit_von_bertalanffy", "group_curves", "growth_curves", "growth_fit_dict", "length_distributions", "length_kde", "link_tracks", "measurements_from_truth",
-    "median_fish_curve", "place_in_time", "read_measurements", "simulate_measurements", "simulate_sessions",
+    "median_fish_curve", "parameter_cloud", "place_in_time", "read_measurements", "simulate_measurements", "simulate_sessions",
     "summarise_lengths", "summarise_sessions", "summary_lines", "track_lengths", "von_bertalanffy_mm",
 ]

@@ -4,16 +4,18 @@
 von Bertalanffy curve with its delta-method 1-sigma band and the 95 % band
 of its bootstrap refits, the straight line, the true curve of simulated
 data); :func:`length_distributions` puts the track lengths of every session
-and group on common bins, with their kernel densities.
-:func:`fishnb.plotting.plot_growth` and
-:func:`fishnb.plotting.plot_session_distributions` draw them.
+and group on common bins, with their kernel densities;
+:func:`parameter_cloud` gathers the bootstrap refits and Gauss-Newton
+ellipses of ``(L_inf, k)``.  :func:`fishnb.plotting.plot_growth`,
+:func:`fishnb.plotting.plot_session_distributions` and
+:func:`fishnb.plotting.plot_growth_parameters` draw them.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from fishnb.growth.fit import GrowthFit, von_bertalanffy_mm
+from fishnb.growth.fit import CentralRegion, GrowthFit, von_bertalanffy_mm
 from fishnb.growth.sessions import length_kde
 
 # Bootstrap refits needed for a band of the curve.
@@ -106,3 +108,20 @@ def length_distributions(analysis, bins_mm: float = 2.5, n_grid: int = 300) -> L
             flagged = any(a.session == session for a in growth.anomalies)
             panels.append(SessionLengths(session, name, lengths, density, float(row["median_mm"]), float(row["expected_mm"]), flagged))
     return LengthDistributions(edges, grid, tuple(sessions), tuple(analysis.groups), tuple(panels))
+
+
+@dataclass(frozen=True)
+class ParameterCloud:
+    """``(L_inf, k)`` of a von Bertalanffy fit: the estimate, its correlation, the Gauss-Newton ellipses and the bootstrap refits."""
+
+    L_inf_mm: float
+    k_per_day: float
+    correlation: float
+    ellipses: dict[float, np.ndarray | None]  # radius (sigma) -> (2, n) points; None when the covariance is not finite
+    region: CentralRegion | None  # the refits and the box of their central part; None without a bootstrap
+
+
+def parameter_cloud(fit: GrowthFit, coverage: float = 0.96, radii=(1.0, 2.0)) -> ParameterCloud:
+    """The identifiability picture of ``fit``: its ``radii``-sigma ellipses and the refits' central ``coverage`` (:meth:`Bootstrap.central_region`)."""
+    region = None if fit.bootstrap is None else fit.bootstrap.central_region(coverage)
+    return ParameterCloud(fit.L_inf_mm, fit.k_per_day, float(fit.correlation[0, 1]), {radius: fit.ellipse(radius) for radius in radii}, region)

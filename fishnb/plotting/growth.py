@@ -102,27 +102,25 @@ def plot_session_distributions(distributions, columns: int = 4, ax=None):
     return fig
 
 
-def plot_growth_parameters(fit, truth=None, ax=None):
-    """Bootstrap refits of ``L_inf`` and ``k`` (:meth:`fishnb.growth.fit.Bootstrap.central_region`) with the Gauss-Newton
-    1- and 2-sigma ellipses (:meth:`fishnb.growth.fit.GrowthFit.ellipse`): the identifiability picture.
+def plot_growth_parameters(cloud, truth=None, ax=None):
+    """Bootstrap refits of ``L_inf`` and ``k`` with the Gauss-Newton ellipses (:func:`fishnb.growth.parameter_cloud`): the identifiability picture.
 
     A long thin cloud along a falling diagonal means the sessions do not
     separate a high plateau reached slowly from a low one reached fast.  The
-    view holds the central 96 % of the refits (``k >= 0``); the legend counts
+    view holds the refits' central region (96 % by default; ``k >= 0``); the legend counts
     those outside it.
     """
     if ax is None:
         fig, ax = plt.subplots(figsize=(5, 4))
     fig = ax.figure
-    region = None if fit.bootstrap is None else fit.bootstrap.central_region(0.96)
+    region = cloud.region
     if region is not None:
         ax.plot(region.draws[:, 0], region.draws[:, 1], ".", color="tab:blue", alpha=0.4, ms=4,
                 label=f"bootstrap refits ({len(region.draws)}, {region.outside} outside the view)")
-    for radius, style in ((1.0, "-"), (2.0, "--")):
-        ellipse = fit.ellipse(radius)
+    for (radius, ellipse), style in zip(cloud.ellipses.items(), ("-", "--", ":")):
         if ellipse is not None:
             ax.plot(ellipse[0], ellipse[1], style, color="k", lw=1, label=f"{radius:.0f} sigma (Gauss-Newton)")
-    ax.plot(fit.L_inf_mm, fit.k_per_day, "k+", ms=10)
+    ax.plot(cloud.L_inf_mm, cloud.k_per_day, "k+", ms=10)
     if truth is not None:
         ax.plot(truth[0], truth[1], "*", color="tab:red", ms=12, label="truth (simulated)")
     if region is not None and np.isfinite([*region.low, *region.high]).all():
@@ -131,7 +129,7 @@ def plot_growth_parameters(fit, truth=None, ax=None):
         ax.set_ylim(max(region.low[1] - pad[1], 0.0), region.high[1] + pad[1])
     ax.set_xlabel("L_inf (mm)")
     ax.set_ylabel("k (1/day)")
-    ax.set_title(f"correlation {fit.correlation[0, 1]:+.2f}", fontsize=9)
+    ax.set_title(f"correlation {cloud.correlation:+.2f}", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
