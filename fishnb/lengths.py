@@ -20,7 +20,7 @@ from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, fish_length
 from fishnb.stereo.uncertainty import fish_uncertainty, uncertainty_columns
 
 __all__ = [
-    "DEFAULT_KEYPOINT_SD_PX", "SD_COLUMN", "check_keypoints", "keypoint_grid", "length_errors_by_depth", "measure_lengths",
+    "DEFAULT_KEYPOINT_SD_PX", "SD_COLUMN", "check_keypoints", "keypoint_grid", "length_error_quantiles", "length_errors_by_depth", "measure_lengths",
     "read_keypoints",
 ]
 
@@ -195,3 +195,12 @@ def length_errors_by_depth(
         error = np.linalg.norm(measured[:, 0] - measured[:, 1], axis=-1) - length_mm
         rows.append(pd.DataFrame({"depth_mm": depth, "error_mm": error[ok], "error_pct": 100 * error[ok] / length_mm}))
     return pd.concat(rows, ignore_index=True)
+
+
+def length_error_quantiles(errors: pd.DataFrame) -> pd.DataFrame:
+    """The 10, 50 and 90 % quantiles of ``error_mm`` and ``error_pct`` per depth of a :func:`length_errors_by_depth` table.
+
+    Indexed by ``depth_mm``; columns ``(error_mm | error_pct, 0.1 | 0.5 | 0.9)``.
+    """
+    grouped = errors.groupby("depth_mm")
+    return pd.concat({column: grouped[column].quantile([0.1, 0.5, 0.9]).unstack() for column in ("error_mm", "error_pct")}, axis=1)

@@ -125,17 +125,16 @@ def plot_epipolar_curves(rig, uv_left, depth_range_mm=DISPLAY_DEPTH_RANGE_MM, ax
     return fig
 
 
-def plot_length_error_by_depth(errors: dict, ax=None):
-    """Length error (mm and %) against depth for several models, from :func:`fishnb.lengths.length_errors_by_depth`.
+def plot_length_error_by_depth(quantiles: dict, ax=None):
+    """Length error (mm and %) against depth for several models, from :func:`fishnb.lengths.length_error_quantiles`.
 
-    ``errors`` maps a model name to its table; lines are medians, bands the
+    ``quantiles`` maps a model name to its table; lines are medians, bands the
     10-90 % range over fish positions and orientations.
     """
     fig, axes = figure_axes(ax, 1, 2, figsize=(11, 4))
-    for (name, table), colour in zip(errors.items(), plt.cm.tab10.colors):
-        grouped = table.groupby("depth_mm")
+    for (name, table), colour in zip(quantiles.items(), plt.cm.tab10.colors):
         for ax, column, unit in ((axes[0], "error_mm", "mm"), (axes[1], "error_pct", "%")):
-            q = grouped[column].quantile([0.1, 0.5, 0.9]).unstack()
+            q = table[column]
             ax.plot(q.index, q[0.5], color=colour, label=name)
             ax.fill_between(q.index, q[0.1], q[0.9], color=colour, alpha=0.2)
             ax.set_ylabel(f"length error ({unit})")
