@@ -3,7 +3,6 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
-from fishnb.geometry.epipolar import DEPTH_RANGE_MM
 from fishnb.plotting.axes import figure_axes
 
 
@@ -79,13 +78,12 @@ def _show(ax, image_bgr, title=""):
     ax.set_axis_off()
 
 
-def plot_epipolar_over_detections(rig, image_left, image_right, left, right, pick=None, depth_range_mm=DEPTH_RANGE_MM, ax=None):
-    """Left detections (boxes) and, in the right image, the epipolar curves of their box centres over the right boxes."""
-    from fishnb.stereo.matching import box_centres
+def plot_epipolar_over_detections(image_left, image_right, left, right, curve, pick, ax=None):
+    """Left detections (boxes) and, in the right image, the epipolar curves of their box centres over the right boxes.
 
-    pick = np.arange(min(len(left), 8)) if pick is None else np.asarray(pick)
-    centres = box_centres(left.boxes_px[pick])
-    curve = rig.epipolar_curve(centres, depth_range_mm=depth_range_mm)
+    ``curve``: the curves of the left boxes ``pick`` (:func:`fishnb.stereo.centre_curves`), drawn in their colours.
+    """
+    pick = np.asarray(pick)
     fig, axes = figure_axes(ax, 1, 2, figsize=(14, 6))
     _show(axes[0], image_left, "left: detections (coloured: curves shown)")
     _show(axes[1], image_right, "right: epipolar curves of the coloured left box centres")
@@ -98,7 +96,7 @@ def plot_epipolar_over_detections(rig, image_left, image_right, left, right, pic
         axes[0].add_patch(plt.Rectangle(box[:2], box[2] - box[0], box[3] - box[1], fill=False, ec=colour, lw=1.5))
         points = np.asarray(curve.points_px[c])[np.asarray(curve.valid[c])]
         axes[1].plot(points[:, 0], points[:, 1], color=colour, lw=1.2)
-    width, height = rig.right.size
+    height, width = image_right.shape[:2]
     axes[1].set_xlim(0, width)
     axes[1].set_ylim(height, 0)
     fig.tight_layout()

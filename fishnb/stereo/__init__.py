@@ -8,13 +8,13 @@ detector (:class:`OnnxDetector`); :func:`measure_pair` is one pair, made of
 
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.filters import MeasurementFilters, drop_reasons, filter_masks
-from fishnb.stereo.matching import Matches, match, matching_costs
+from fishnb.stereo.matching import Matches, centre_curves, match, matching_costs
 from fishnb.stereo.pipeline import keypoint_curves, measure_pair, triangulate_keypoints
 from fishnb.stereo.refine import band_mask, band_mask_naive, refine_keypoints, to_gray
 from fishnb.stereo.run import OnnxDetector, StereoPair, find_pairs, measure_pairs, read_pair_images
 
 __all__ = [
-    "Matches", "MeasurementFilters", "OnnxDetector", "PipelineConfig", "StereoPair", "band_mask", "band_mask_naive", "drop_reasons",
+    "Matches", "MeasurementFilters", "OnnxDetector", "PipelineConfig", "StereoPair", "band_mask", "band_mask_naive", "centre_curves", "drop_reasons",
     "filter_masks", "find_pairs", "keypoint_curves", "match", "matching_costs", "measure_pair", "measure_pairs", "read_pair_images",
     "refine_keypoints", "to_gray", "triangulate_keypoints",
 ]

@@ -127,6 +127,11 @@ def box_centres(boxes_px: np.ndarray) -> np.ndarray:
     return 0.5 * (boxes_px[:, :2] + boxes_px[:, 2:])
 
 
+def centre_curves(rig, boxes_px: np.ndarray, depth_range_mm=DEPTH_RANGE_MM) -> EpipolarCurve:
+    """The epipolar curves in the right image of the centres of left boxes ``(n, 4)``: where their fish's right boxes lie."""
+    return rig.epipolar_curve(box_centres(boxes_px), depth_range_mm=depth_range_mm)
+
+
 def size_cost(boxes_left: np.ndarray, boxes_right: np.ndarray) -> np.ndarray:
     """``Ls``: relative width and height differences of the boxes."""
     w_l, h_l = (boxes_left[:, 2] - boxes_left[:, 0])[:, None], (boxes_left[:, 3] - boxes_left[:, 1])[:, None]
