@@ -5,6 +5,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
+from fishnb.geometry.axial import axial_crossings, side_view
 from fishnb.geometry.camera import Camera
 from fishnb.geometry.port import FlatPort, backproject, project, refract
 from fishnb.geometry.polynomial import project_polynomial
@@ -162,3 +163,13 @@ def test_gradients_are_finite_next_to_invalid_points():
         return jnp.sum(jnp.where(valid[:, None], uv, 0.0))
 
     assert np.isfinite(float(jax.grad(total)(port.distance)))
+
+
+def test_a_port_of_air_is_a_pinhole_and_glass_makes_the_camera_axial():
+    angles_deg = np.array([-40, -25, -10, 0, 15, 30, 45])
+    air, water = (side_view(FlatPort.create(**indices), angles_deg=angles_deg) for indices in ({"n_glass": 1.0, "n_water": 1.0}, {}))
+    assert np.isnan(air.crossing_mm[3]) and np.allclose(np.delete(air.crossing_mm, 3), 0.0, atol=1e-6)
+    steeper = np.argsort(np.abs(angles_deg))[1:]  # the ray on the axis has no crossing
+    assert (np.diff(water.crossing_mm[steeper]) < 0).all()  # steeper rays cross further behind the centre
+    camera = rig_from_seed(0).left
+    assert np.allclose(axial_crossings(camera, FlatPort(camera.optical_axis_world, 40.0, 10.0, 1.0, 1.0, 1.0)).crossing_mm, 0.0, atol=1e-6)

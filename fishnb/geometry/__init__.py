@@ -5,6 +5,7 @@ what it cannot compute (rays that miss the glass, total internal reflection,
 points on the camera side of the glass) with NaN and a ``valid`` mask.
 """
 
+from fishnb.geometry.axial import AxialCrossings, SideView, axial_crossings, side_view
 from fishnb.geometry.camera import Camera, distort, pixel_to_direction, project_in_air, undistort
 from fishnb.geometry.compare import compare_forward_projection
 from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve, epipolar_curve
@@ -14,11 +15,14 @@ from fishnb.geometry.port import FlatPort, Ray, backproject, project, refract
 from fishnb.geometry.triangulate import Triangulation, closest_point, triangulate
 
 __all__ = [
+    "AxialCrossings",
     "Camera",
     "EpipolarCurve",
     "FlatPort",
     "Ray",
+    "SideView",
     "Triangulation",
+    "axial_crossings",
     "backproject",
     "closest_point",
     "compare_forward_projection",
@@ -31,6 +35,7 @@ __all__ = [
     "project_in_air",
     "project_polynomial",
     "refract",
+    "side_view",
     "triangulate",
     "undistort",
 ]

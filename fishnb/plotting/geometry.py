@@ -7,35 +7,23 @@ from fishnb.geometry.epipolar import DISPLAY_DEPTH_RANGE_MM
 from fishnb.plotting.axes import figure_axes
 
 
-def plot_refraction(port, camera_glass_mm: float = 40.0, water_mm: float = 120.0, angles_deg=(-40, -25, -10, 0, 15, 30, 45), ax=None):
-    """Side view of rays from a camera through air, glass and water (Snell's law at both surfaces).
+def plot_refraction(port, view, ax=None):
+    """Side view of rays from a camera through air, glass and water (:func:`fishnb.geometry.side_view`: Snell's law at both surfaces).
 
     Each ray bends towards the normal entering glass and bends back a little
     entering water; the dashed lines continue the water rays backwards: they
     cross the camera's axis at different points, which is why a flat port is
     not a pinhole.
     """
-    import jax.numpy as jnp
-
-    from fishnb.geometry.port import refract
-
-    t = float(port.thickness)
-    normal = jnp.array([0.0, 0.0, 1.0])
+    t, camera_glass_mm, water_mm = float(port.thickness), view.camera_glass_mm, view.water_mm
     fig, ax = figure_axes(ax, figsize=(8, 5))
     ax.axvspan(camera_glass_mm, camera_glass_mm + t, color="#9ecae1", alpha=0.6, label=f"glass (n={float(port.n_glass):.2f})")
     ax.axvspan(camera_glass_mm + t, camera_glass_mm + t + water_mm, color="#deebf7", alpha=0.6, label=f"water (n={float(port.n_water):.3f})")
-    for angle in np.deg2rad(angles_deg):
-        d_air = jnp.array([np.sin(angle), 0.0, np.cos(angle)])
-        d_glass, _ = refract(d_air, normal, port.n_air / port.n_glass)
-        d_water, _ = refract(d_glass, normal, port.n_glass / port.n_water)
-        p1 = np.asarray(d_air) * camera_glass_mm / float(d_air[2])
-        p2 = p1 + np.asarray(d_glass) * t / float(d_glass[2])
-        p3 = p2 + np.asarray(d_water) * water_mm / float(d_water[2])
-        ax.plot([0, p1[2], p2[2], p3[2]], [0, p1[0], p2[0], p3[0]], color="k", lw=1)
-        if abs(angle) > 1e-9:
-            back = p2 - np.asarray(d_water) * (p2[0] / float(d_water[0]))  # where the water ray meets the axis
-            ax.plot([back[2], p2[2]], [0.0, p2[0]], "--", color="tab:red", lw=0.8)
-            ax.plot(back[2], 0.0, "o", color="tab:red", ms=3)
+    for along, offset, crossing in zip(view.along_mm, view.offset_mm, view.crossing_mm):
+        ax.plot(along, offset, color="k", lw=1)
+        if np.isfinite(crossing):
+            ax.plot([crossing, along[2]], [0.0, offset[2]], "--", color="tab:red", lw=0.8)
+            ax.plot(crossing, 0.0, "o", color="tab:red", ms=3)
     ax.plot(0, 0, "ks", ms=8, label="camera centre")
     ax.axhline(0, color="grey", lw=0.5)
     ax.set_xlabel("distance along the glass normal (mm)")
@@ -47,37 +35,17 @@ def plot_refraction(port, camera_glass_mm: float = 40.0, water_mm: float = 120.0
     return fig
 
 
-def plot_axial_crossings(rig, side: str = "left", n_pixels: int = 60, ax=None):
-    """Where each pixel's ray in water, continued backwards, crosses the camera's normal line.
+def plot_axial_crossings(crossings, ax=None):
+    """Where each pixel's ray in water, continued backwards, crosses the camera's normal line (:func:`fishnb.geometry.axial_crossings`).
 
     A pinhole camera would give one point (the centre, at 0).  Through a flat
     port the crossing slides along the axis with the viewing angle: the
     camera is *axial* (Agrawal et al. 2012), with no single viewpoint.
     """
-    import jax.numpy as jnp
-
-    from fishnb.geometry.port import backproject, camera_glass_distance
-
-    camera, port = rig.view(side)
-    width, height = camera.size
-    centre = np.asarray(camera.centre_world)
-    normal = np.asarray(port.normal)
-    # Pixels along the image diagonal from the principal point to a corner.
-    cx, cy = float(camera.K[0, 2]), float(camera.K[1, 2])
-    s = np.linspace(0.02, 1.0, n_pixels)[:, None]
-    uv = np.array([cx, cy]) + s * (np.array([width - 1.0, height - 1.0]) - np.array([cx, cy]))
-    ray = backproject(camera, port, jnp.asarray(uv))
-    origin, direction = np.asarray(ray.origin) - centre, np.asarray(ray.direction)
-    along_o = origin @ normal
-    radial_o = np.linalg.norm(origin - along_o[:, None] * normal, axis=1)
-    along_d = direction @ normal
-    radial_d = np.linalg.norm(direction - along_d[:, None] * normal, axis=1)
-    crossing = along_o - radial_o * along_d / radial_d
-    angle = np.degrees(np.arctan2(radial_d, along_d))
     fig, ax = figure_axes(ax, figsize=(7, 4))
-    ax.plot(angle, crossing, color="tab:red", label="flat port: crossing of the water ray")
+    ax.plot(crossings.angle_deg, crossings.crossing_mm, color="tab:red", label="flat port: crossing of the water ray")
     ax.axhline(0.0, color="k", lw=1, ls=":", label="pinhole: every ray through the centre")
-    ax.axhline(float(camera_glass_distance(camera, port)), color="tab:blue", lw=0.8, ls="--", label="air-side glass surface")
+    ax.axhline(crossings.glass_mm, color="tab:blue", lw=0.8, ls="--", label="air-side glass surface")
     ax.set_xlabel("angle of the ray in water from the normal (deg)")
     ax.set_ylabel("crossing along the normal from the camera (mm)")
     ax.set_title("An axial camera: the rays do not meet at one point")
