@@ -30,6 +30,7 @@ def _keypoint_model(text: str):
 def add_detector_options(p) -> None:
     """The network or the oracle, its keypoint stage and score threshold, and the reprojection filter."""
     from fishnb.detect.decode import CONF
+    from fishnb.detect.oracle import NOISE_SEED
     from fishnb.stereo.config import PipelineConfig
 
     source = p.add_mutually_exclusive_group()
@@ -38,7 +39,7 @@ def add_detector_options(p) -> None:
                         help="instead of the network, ground-truth keypoints (truth.csv) with Gaussian noise of SIGMA px")
     add_keypoint_model_option(p)
     p.add_argument("--conf", type=PROBABILITY, default=CONF, help="minimum detection score, in (0, 1] (default %(default)s)")
-    p.add_argument("--seed", type=SEED, default=0, help="seed of the oracle's noise (default %(default)s)")
+    p.add_argument("--seed", type=SEED, default=NOISE_SEED, help="seed of the oracle's noise (default %(default)s)")
     add_fields(p, PipelineConfig, PIPELINE)
 
 

@@ -16,6 +16,7 @@ PARSER = dict(
 
 
 def add_arguments(p) -> None:
+    from fishnb.archive import CHUNK_FRAMES
     from fishnb.stereo.config import PipelineConfig
 
     p.add_argument("--rig", type=Path, help="calibration, recognised by content as for fishnb lengths: rig.json, OpenCV YAML/XML, "
@@ -35,7 +36,7 @@ def add_arguments(p) -> None:
                    "(README, Recordings and archives); --out is then a folder")
     p.add_argument("--workers", type=number(1, 1024, integer=True), default=None, metavar="N", help="--recordings: measure on a local Dask cluster of N processes")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786", help="--recordings: measure on the Dask cluster of this scheduler")
-    p.add_argument("--chunk-frames", type=number(1, 100_000, integer=True), default=32, help="--recordings: pairs per unit of work (default %(default)s)")
+    p.add_argument("--chunk-frames", type=number(1, 100_000, integer=True), default=CHUNK_FRAMES, help="--recordings: pairs per unit of work (default %(default)s)")
     p.add_argument("--csv", action="store_true", help="--recordings: also write OUT/measurements.csv beside the Parquet dataset")
     p.add_argument("--out", required=True, type=Path, help="output CSV (rows appended pair by pair; .parquet written at the end)")
     # The filters on by default, without the keypoint stage (switched with --keypoint-model).

@@ -58,6 +58,8 @@ FILES = {
 
 def add_arguments(p) -> None:
     from fishnb.synth.dataset import SynthOptions
+    from fishnb.synth.keypoints import SAMPLE_NOISE_PX
+    from fishnb.synth.recording import OFFSET_FRAMES
 
     p.add_argument("--out", required=True, type=Path, help="dataset folder to write")
     add_fields(p, SynthOptions, SCENE)
@@ -65,11 +67,11 @@ def add_arguments(p) -> None:
     p.add_argument("--rig", type=Path, default=None, help="rig.json to render with (default: a random rig of the paper's family from the seed)")
     add_fields(p, SynthOptions, FILES)
     p.add_argument("--keypoints-only", action="store_true", help="write only rig.json, keypoints.csv and lengths_true.csv for `fishnb lengths`")
-    p.add_argument("--noise-px", type=PIXELS, default=0.0, help="with --keypoints-only: Gaussian keypoint noise (px)")
+    p.add_argument("--noise-px", type=PIXELS, default=SAMPLE_NOISE_PX, help="with --keypoints-only: Gaussian keypoint noise (px; default %(default)s)")
     p.add_argument("--workers", type=number(1, 64, integer=True), default=None, help="processes rendering in parallel (default: 1 below 8 pairs, else 2)")
     p.add_argument("--video", action="store_true", help="write a recording instead: OUT/left.mkv and right.mkv of one clip of --frames frames, "
                    "the right camera --offset-frames ahead, a torch flash at the second frame (README, Recordings and archives)")
-    p.add_argument("--offset-frames", type=number(-1000, 1000, integer=True), default=3, help="with --video: left frame i = right frame i + K (default %(default)s)")
+    p.add_argument("--offset-frames", type=number(-1000, 1000, integer=True), default=OFFSET_FRAMES, help="with --video: left frame i = right frame i + K (default %(default)s)")
     p.add_argument("--side-by-side", action="store_true", help="with --video: one video OUT/stereo.mkv, left camera in the left half")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

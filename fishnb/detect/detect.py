@@ -24,6 +24,7 @@ from fishnb.timing import StageTimer
 
 BOX_COLUMNS = ("x1", "y1", "x2", "y2")
 QUALITY_COLUMNS = tuple(f"p_{name}" for name in QUALITY_CLASSES)
+BATCH_SIZE = 2  # images per network call: one stereo pair
 
 
 def detection_columns(keypoints) -> list[str]:
@@ -133,7 +134,7 @@ def detect(
     conf: float = CONF,
     iou: float = IOU,
     max_det: int = MAX_DET,
-    batch_size: int = 2,
+    batch_size: int = BATCH_SIZE,
     rect: bool = True,
     timer: StageTimer | None = None,
     progress: bool = False,

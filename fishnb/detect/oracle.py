@@ -17,12 +17,13 @@ from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 
 REQUIRED = ("pair", "fish", "keypoint", "u_left", "v_left", "u_right", "v_right", "quality_left", "quality_right",
             "x1_left", "y1_left", "x2_left", "y2_left", "x1_right", "y1_right", "x2_right", "y2_right")
+NOISE_SEED = 0  # the default seed of the keypoint noise
 
 
 class OracleDetector:
     """Detections from ``truth.csv`` with Gaussian keypoint noise of ``noise_px`` (deterministic per seed and pair)."""
 
-    def __init__(self, truth: pd.DataFrame, noise_px: float = 1.0, seed: int = 0, where: str = "truth.csv"):
+    def __init__(self, truth: pd.DataFrame, noise_px: float = 1.0, seed: int = NOISE_SEED, where: str = "truth.csv"):
         missing = [c for c in REQUIRED if c not in truth.columns]
         if missing:
             raise FishnbInputError(f"{where}: the oracle detector needs column(s) {', '.join(missing)}")

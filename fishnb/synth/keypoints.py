@@ -89,9 +89,10 @@ def keypoint_table(rig, points: np.ndarray, fish_ids=None) -> pd.DataFrame:
 
 
 KEYPOINT_SAMPLE_FILES = ("rig.json", "keypoints.csv", "lengths_true.csv")
+SAMPLE_NOISE_PX = 0.0  # the demo's keypoints are exact unless asked otherwise
 
 
-def write_keypoint_sample(out, rig, n_fish: int = 12, seed: int = 0, noise_px: float = 0.0) -> pd.DataFrame:
+def write_keypoint_sample(out, rig, n_fish: int = 12, seed: int = 0, noise_px: float = SAMPLE_NOISE_PX) -> pd.DataFrame:
     """The ``fishnb lengths`` demo: ``out/rig.json``, ``out/keypoints.csv`` and ``out/lengths_true.csv``.
 
     ``n_fish`` straight fish fully in view of both cameras, their exact

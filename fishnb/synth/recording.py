@@ -26,6 +26,7 @@ from fishnb.validate import read_image
 
 FOURCC = "FFV1"
 SUFFIX = ".mkv"
+OFFSET_FRAMES = 3  # the right camera this many frames ahead, by default
 
 
 def recording_files(side_by_side: bool) -> list[str]:
@@ -50,7 +51,7 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
         writer.release()
 
 
-def synthesize_recording(out, options: SynthOptions, rig=None, size=None, offset_frames: int = 3, side_by_side: bool = False,
+def synthesize_recording(out, options: SynthOptions, rig=None, size=None, offset_frames: int = OFFSET_FRAMES, side_by_side: bool = False,
                          overwrite: bool = False, progress: bool = False, provenance: output.Provenance | None = None) -> dict:
     """Write a recording of ``options.frames`` frames per camera into ``out``; returns its description (also ``recording.json``).
 
