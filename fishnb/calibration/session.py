@@ -20,7 +20,7 @@ from fishnb.calibration.corners import Detection, detect_files, list_images, rea
 from fishnb.calibration.pinhole import InAirCalibration, PairRms, calibrate_in_air, check_pairs
 from fishnb.errors import FishnbInputError
 from fishnb.geometry.rotation import perturb_unit, rotvec_to_matrix
-from fishnb.rig import StereoRig
+from fishnb.rig import PORT_DEFAULTS, StereoRig
 from fishnb.timing import StageTimer
 
 MIN_WATER_VIEWS = 3
@@ -136,9 +136,9 @@ def calibrate_water(
     uv_px: np.ndarray,
     seen: np.ndarray,
     thickness_mm: float,
-    n_glass: float = 1.5,
-    n_water: float = 1.333,
-    n_air: float = 1.0,
+    n_glass: float = PORT_DEFAULTS["n_glass"],
+    n_water: float = PORT_DEFAULTS["n_water"],
+    n_air: float = PORT_DEFAULTS["n_air"],
     distance_guess_mm: float | None = None,
     options: refractive.Options = refractive.Options(),
     names: list[tuple[str, str]] | None = None,
@@ -307,9 +307,9 @@ def calibrate_folder(
     directory,
     board: Board,
     thickness_mm: float,
-    n_glass: float = 1.5,
-    n_water: float = 1.333,
-    n_air: float = 1.0,
+    n_glass: float = PORT_DEFAULTS["n_glass"],
+    n_water: float = PORT_DEFAULTS["n_water"],
+    n_air: float = PORT_DEFAULTS["n_air"],
     distance_guess_mm: float | None = None,
     options: refractive.Options = refractive.Options(),
     progress: bool = True,
