@@ -49,7 +49,7 @@ def demo_ablation(out: Path, detector, timer: StageTimer) -> pd.DataFrame:
     """Detect the scene samples once, run all 8 combinations, write the tables and figures."""
     caches = [detect_dataset(SAMPLE / scene, detector, timer) for scene in SCENES]
     ablation, rows = ablate(caches, timer=timer)
-    write_ablation(out / "ablation", ablation, rows, pd.concat([scene_confusion(c) for c in caches]))
+    write_ablation(out / "ablation", ablation, rows, [(c.scene, scene_confusion(c)) for c in caches])
     print(ablation_text(ablation))
     return ablation
 

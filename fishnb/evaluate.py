@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
-from fishnb.detect.compare import map_to_truth, quality_confusion, quality_pairs
+from fishnb.detect.compare import QualityConfusion, map_to_truth, quality_confusion, quality_pairs
 from fishnb.detect.topdown import refine_detections
 from fishnb.errors import FishnbInputError
 from fishnb.formats.rig_file import load_rig
@@ -182,16 +182,15 @@ def ablate(caches: list[DatasetCache], base_config: PipelineConfig | None = None
     return pd.DataFrame(summaries), pd.concat(tables, ignore_index=True)
 
 
-def scene_confusion(cache: DatasetCache) -> pd.DataFrame:
-    """The quality confusion of a cached dataset's detections (:func:`fishnb.detect.compare.quality_confusion`,
-    normalised per predicted class like the paper's Table 1), with its scene."""
+def scene_confusion(cache: DatasetCache) -> QualityConfusion:
+    """The quality confusion of a cached dataset's detections (:func:`fishnb.detect.compare.quality_confusion`)."""
     by_pair = dict(tuple(cache.truth.groupby("pair", sort=False)))
     pairs = []
     for p in cache.pairs:
         for side in ("left", "right"):
             gt, found = truth_boxes(by_pair.get(p.name, cache.truth.iloc[:0]), side), getattr(p, side)
             pairs.append(quality_pairs(found.boxes_px, quality_names(found.quality_prob), _box_array(gt, side), gt[f"quality_{side}"].to_numpy(object)))
-    return quality_confusion(pd.concat(pairs, ignore_index=True)).per_predicted.assign(scene=cache.scene)
+    return quality_confusion(pd.concat(pairs, ignore_index=True))
 
 
 def ablation_text(ablation: pd.DataFrame) -> str:

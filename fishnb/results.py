@@ -12,24 +12,30 @@ import matplotlib.pyplot as plt
 import pandas as pd
 
 from fishnb import plotting
+from fishnb.detect.compare import QualityConfusion
 from fishnb.evaluate import ABLATION_COLUMNS
 from fishnb.growth.curves import growth_curves, length_distributions, parameter_cloud
 from fishnb.growth.report import OUTPUT_FILES, growth_fit_dict, report_markdown, sessions_table
 from fishnb.output import save_figure, write_json, write_table, write_text
 
-# The first cell of quality_confusion.csv: rows are the labelled quality, columns the predicted one (each column sums to 1).
+# The first cell of quality_confusion.csv (each column sums to 1) and quality_confusion_counts.csv (fish):
+# rows are the labelled quality, columns the predicted one.
 CONFUSION_AXES = "ground truth \\ predicted"
 
 __all__ = ["write_ablation", "write_growth_outputs"]
 
 
-def write_ablation(folder: Path, ablation: pd.DataFrame, measurements: pd.DataFrame, confusion: pd.DataFrame) -> None:
-    """``ablation.csv``, ``measurements.csv``, ``quality_confusion.csv`` and the two paper-style table figures."""
+def write_ablation(folder: Path, ablation: pd.DataFrame, measurements: pd.DataFrame, confusions: list[tuple[str, QualityConfusion]]) -> None:
+    """``ablation.csv``, ``measurements.csv``, the two paper-style table figures and, of the ``(scene, confusion)``
+    pairs, ``quality_confusion.csv`` (normalised per predicted class, the paper's Table 1) and
+    ``quality_confusion_counts.csv`` (the fish those rates are over), one block of rows per pair."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     write_table(ablation, folder / "ablation.csv", columns=[c for c in ABLATION_COLUMNS if c in ablation])
     write_table(measurements, folder / "measurements.csv")
-    write_table(confusion, folder / "quality_confusion.csv", index=True, index_label=CONFUSION_AXES)
+    for name, table in (("quality_confusion", "per_predicted"), ("quality_confusion_counts", "counts")):
+        rows = pd.concat([getattr(confusion, table).assign(scene=scene) for scene, confusion in confusions])
+        write_table(rows, folder / f"{name}.csv", index=True, index_label=CONFUSION_AXES)
     for value, name in (("bad_match_pct", "bad_matches"), ("rmse_mm", "rmse")):
         save_figure(plotting.plot_ablation_table(ablation, value), folder / f"ablation_{name}.png", bbox_inches="tight")
 

@@ -40,3 +40,13 @@ def test_ablation_bars_draw_into_given_axes_with_labelled_values():
     assert [ax.get_ylabel() for ax in axes] == ["length RMSE (mm)", "fish measured"]
     assert all(np.isfinite([p.get_height() for p in ax.patches]).all() for ax in axes)
     plt.close(fig)
+
+
+def test_quality_confusion_writes_each_rate_over_its_fish():
+    from fishnb.detect.compare import QualityConfusion
+
+    confusion = QualityConfusion(pd.DataFrame([[3, 0, 1], [0, 0, 0], [1, 0, 4]], index=["low", "medium", "high"], columns=["low", "medium", "high"]))
+    fig = plotting.plot_quality_confusion(confusion.per_predicted, counts=confusion.counts)
+    texts = {(round(t.get_position()[1]), round(t.get_position()[0])): t.get_text() for t in fig.axes[0].texts}
+    assert texts[0, 0] == "0.75\n(n=3)" and texts[2, 2] == "0.80\n(n=4)" and texts[1, 1] == "nan\n(n=0)"
+    plt.close(fig)

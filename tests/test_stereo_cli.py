@@ -1,3 +1,4 @@
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -75,6 +76,12 @@ def test_ablate_writes_the_eight_combinations_per_scene(datasets, tmp_path):
         assert (part["n_measured"] <= none).all()
     for name in ("ablation_bad_matches.png", "ablation_rmse.png", "timings.json", "measurements.csv", "quality_confusion.csv"):
         assert (out / name).is_file()
+    # The rates are the counts of fish normalised per predicted column, scene by scene, in the same layout.
+    rates, counts = (pd.read_csv(out / f"{name}.csv", index_col=0) for name in ("quality_confusion", "quality_confusion_counts"))
+    assert rates.index.equals(counts.index) and list(rates.columns) == list(counts.columns) == ["low", "medium", "high", "scene"]
+    for scene, part in counts.groupby("scene"):
+        fish = part.drop(columns="scene")
+        np.testing.assert_allclose(rates[rates.scene == scene].drop(columns="scene"), fish / fish.sum().replace(0, np.nan))
     rows = pd.read_csv(out / "measurements.csv")
     assert {"length_sd_mm", "true_length_mm", "good_match"} <= set(rows.columns)
     assert (rows.loc[rows["status"] == "measured", "length_sd_mm"] > 0).all()

@@ -32,10 +32,10 @@ def run(args, timer) -> int:
             rows, measured = ablate([cache], pipeline_config(args), timer=timer)
             summaries.append(rows)
             measurements.append(measured)
-            confusions.append(scene_confusion(cache))
+            confusions.append((cache.scene, scene_confusion(cache)))
             # Everything so far is written after each dataset: an interrupted run keeps the datasets it finished.
-            write_ablation(args.out, pd.concat(summaries, ignore_index=True), pd.concat(measurements, ignore_index=True), pd.concat(confusions))
+            write_ablation(args.out, pd.concat(summaries, ignore_index=True), pd.concat(measurements, ignore_index=True), confusions)
         timer.write_json(args.out / "timings.json")
     print(ablation_text(pd.concat(summaries, ignore_index=True)))
-    print(f"-> {args.out}/ablation.csv, measurements.csv, quality_confusion.csv, ablation_*.png, timings.json")
+    print(f"-> {args.out}/ablation.csv, measurements.csv, quality_confusion[_counts].csv, ablation_*.png, timings.json")
     return 0

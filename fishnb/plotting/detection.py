@@ -103,8 +103,12 @@ def plot_quality_distribution(counts, ax=None):
     return fig
 
 
-def plot_quality_confusion(matrix, title: str = "normalised per predicted class", ax=None):
-    """A 3x3 quality confusion matrix (rows labelled, columns predicted) as in the paper's Table 1."""
+def plot_quality_confusion(matrix, title: str = "normalised per predicted class", ax=None, counts=None):
+    """A 3x3 quality confusion matrix (rows labelled, columns predicted) as in the paper's Table 1.
+
+    ``counts`` (the fish in each cell, :attr:`fishnb.detect.compare.QualityConfusion.counts`)
+    are written in brackets under the rates, so that a rate over a few fish reads as such.
+    """
     from fishnb.keypoints import QUALITY_CLASSES
 
     if ax is None:
@@ -113,8 +117,9 @@ def plot_quality_confusion(matrix, title: str = "normalised per predicted class"
     matrix = np.asarray(matrix, dtype=float)
     ax.imshow(matrix, cmap="Blues", vmin=0, vmax=max(matrix.max(), 1e-9))
     for (r, c), value in np.ndenumerate(matrix):
-        ax.text(c, r, f"{value:.2f}" if value % 1 else f"{value:.0f}", ha="center", va="center",
-                color="white" if value > 0.6 * matrix.max() else "black", fontsize=8)
+        text = f"{value:.2f}" if value % 1 else f"{value:.0f}"
+        text += "" if counts is None else f"\n(n={np.asarray(counts)[r, c]})"
+        ax.text(c, r, text, ha="center", va="center", color="white" if value > 0.6 * matrix.max() else "black", fontsize=8)
     ax.set_xticks(range(3), QUALITY_CLASSES)
     ax.set_yticks(range(3), QUALITY_CLASSES)
     ax.set_xlabel("predicted quality")
