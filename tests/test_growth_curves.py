@@ -76,3 +76,14 @@ def test_the_figures_draw_the_values_they_are_given(tanks):
     points = np.concatenate([line.get_xdata() for line in fig.axes[0].lines])
     assert sorted(points) == sorted(centres["x_mm"])
     plt.close("all")
+
+
+def test_the_growth_legend_names_the_bands_and_the_level_of_the_session_intervals(tanks):
+    from dataclasses import replace
+
+    at_80 = replace(tanks, options=replace(tanks.options, sessions=replace(tanks.options.sessions, ci=0.8)))
+    labels = plotting.plot_growth(at_80, growth_curves(at_80)).axes[0].get_legend_handles_labels()[1]
+    for group in ("A", "B"):
+        assert f"{group}: session medians, 80 % bootstrap intervals" in labels
+        assert f"{group}: 95 % Gauss-Newton band of the curve" in labels and f"{group}: 95 % band of the bootstrap refits' curves" in labels
+    plt.close("all")

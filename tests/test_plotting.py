@@ -50,3 +50,13 @@ def test_quality_confusion_writes_each_rate_over_its_fish():
     texts = {(round(t.get_position()[1]), round(t.get_position()[0])): t.get_text() for t in fig.axes[0].texts}
     assert texts[0, 0] == "0.75\n(n=3)" and texts[2, 2] == "0.80\n(n=4)" and texts[1, 1] == "nan\n(n=0)"
     plt.close(fig)
+
+
+def test_matching_cost_colour_bars_name_their_cost():
+    from fishnb.stereo.matching import MatchCosts
+
+    table = np.array([[0.1, np.inf], [0.5, 0.2]])
+    fig = plotting.plot_matching_costs(MatchCosts(table, table, table, table, table, table))
+    bars = [ax.get_ylabel() for ax in fig.axes[4:]]
+    assert bars[0] == "Lp, epipolar distance / cap (no unit)" and bars[3] == "L, matching cost (no unit)"
+    plt.close(fig)

@@ -20,6 +20,9 @@ from fishnb.growth.sessions import length_kde
 
 # Bootstrap refits needed for a band of the curve.
 MIN_BAND_REFITS = 10
+# The level of the curve's bands: the central part of the bootstrap refits' curves, and the delta method's
+# +- BAND_Z sigma (the normal quantile of the same level).
+BAND_LEVEL, BAND_Z = 0.95, 1.96
 
 
 @dataclass(frozen=True)
@@ -29,20 +32,20 @@ class GroupCurves:
     day: np.ndarray
     von_bertalanffy_mm: np.ndarray | None
     von_bertalanffy_sd_mm: np.ndarray | None  # delta-method 1 sigma
-    bootstrap_band_mm: np.ndarray | None  # (2, n): 2.5 % and 97.5 % of the bootstrap refits' curves
+    bootstrap_band_mm: np.ndarray | None  # (2, n): the central BAND_LEVEL of the bootstrap refits' curves
     linear_mm: np.ndarray | None
     truth_mm: np.ndarray | None
 
 
 def bootstrap_band(fit: GrowthFit, day) -> np.ndarray | None:
-    """95 % band ``(2, n)`` of a von Bertalanffy fit's curve from its bootstrap refits (None without enough of them)."""
+    """``BAND_LEVEL`` band ``(2, n)`` of a von Bertalanffy fit's curve from its bootstrap refits (None without enough of them)."""
     if fit.bootstrap is None:
         return None
     draws = fit.bootstrap.draws[np.isfinite(fit.bootstrap.draws).all(1)]
     if len(draws) < MIN_BAND_REFITS:
         return None
     curves = von_bertalanffy_mm(np.asarray(day)[None], draws[:, :1], draws[:, 1:2], draws[:, 2:3])
-    return np.quantile(curves, [0.025, 0.975], axis=0)
+    return np.quantile(curves, [(1 - BAND_LEVEL) / 2, (1 + BAND_LEVEL) / 2], axis=0)
 
 
 def group_curves(growth, truth=None, extend_days: float = 0.0, n_days: int = 200) -> GroupCurves:

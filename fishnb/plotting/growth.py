@@ -13,14 +13,19 @@ def _colour(groups, group: str):
     return GROUP_COLOURS[list(groups).index(group) % len(GROUP_COLOURS)]
 
 
-def plot_group_growth(growth, curves, ax=None, colour="tab:blue", label: str | None = None):
-    """Session medians (95 % bootstrap intervals) of one group with its curves (:func:`fishnb.growth.group_curves`).
+def plot_group_growth(growth, curves, ci: float, ax=None, colour="tab:blue", label: str | None = None):
+    """Session medians (``ci`` bootstrap intervals) of one group with its curves (:func:`fishnb.growth.group_curves`).
 
-    The von Bertalanffy curve's dark band is its 95 % Gauss-Newton band, the
-    light one the band of its bootstrap refits; the line is dashed.  A model
-    that is not the group's preferred one is drawn thin.  Flagged sessions
-    are ringed in red; the true curve (simulated data) is dotted.
+    The von Bertalanffy curve's dark band is its Gauss-Newton band, the light
+    one the band of its bootstrap refits, both of level
+    :data:`fishnb.growth.curves.BAND_LEVEL`; the straight line is dashed.  A
+    model that is not the group's preferred one is drawn thin.  Sessions left
+    out of the fit are open circles, flagged ones are ringed in red; the true
+    curve (simulated data) is dotted.  ``ci``: the level of the session
+    medians' intervals (``analysis.options.sessions.ci``).
     """
+    from fishnb.growth.curves import BAND_LEVEL, BAND_Z
+
     if ax is None:
         fig, ax = plt.subplots(figsize=(8, 4.5))
     fig = ax.figure
@@ -32,17 +37,21 @@ def plot_group_growth(growth, curves, ax=None, colour="tab:blue", label: str | N
         mean, sd = curves.von_bertalanffy_mm, curves.von_bertalanffy_sd_mm
         preferred = growth.model == "von_bertalanffy"
         if curves.bootstrap_band_mm is not None:
-            ax.fill_between(day, *curves.bootstrap_band_mm, color=colour, alpha=0.12 if preferred else 0.06, lw=0)
-        ax.fill_between(day, mean - 1.96 * sd, mean + 1.96 * sd, color=colour, alpha=0.25 if preferred else 0.1, lw=0)
+            ax.fill_between(day, *curves.bootstrap_band_mm, color=colour, alpha=0.12 if preferred else 0.06, lw=0,
+                            label=f"{label}: {100 * BAND_LEVEL:g} % band of the bootstrap refits' curves")
+        ax.fill_between(day, mean - BAND_Z * sd, mean + BAND_Z * sd, color=colour, alpha=0.25 if preferred else 0.1, lw=0,
+                        label=f"{label}: {100 * BAND_LEVEL:g} % Gauss-Newton band of the curve")
         ax.plot(day, mean, color=colour, lw=2 if preferred else 0.8,
                 label=f"{label}: von Bertalanffy L_inf {vb.L_inf_mm:.1f}+-{vb.sd['L_inf_mm']:.1f} mm, k {vb.k_per_day:.4f}+-{vb.sd['k_per_day']:.4f}/day")
     if curves.linear_mm is not None:
         ax.plot(day, curves.linear_mm, color=colour, ls="--", lw=2 if growth.model == "linear" else 0.8,
                 label=f"{label}: linear {line.slope_mm_per_day:.3f}+-{line.slope_sd:.3f} mm/day")
     low, high = used["median_mm"] - used["median_ci_low_mm"], used["median_ci_high_mm"] - used["median_mm"]
-    ax.errorbar(used["day"], used["median_mm"], yerr=[low, high], fmt="o", color=colour, capsize=3, ms=5)
+    ax.errorbar(used["day"], used["median_mm"], yerr=[low, high], fmt="o", color=colour, capsize=3, ms=5,
+                label=f"{label}: session medians, {100 * ci:g} % bootstrap intervals")
     unused = table[~table["in_fit"]]
-    ax.plot(unused["day"], unused["median_mm"], "o", mfc="none", color=colour, ms=5)
+    ax.plot(unused["day"], unused["median_mm"], "o", mfc="none", color=colour, ms=5,
+            label=f"{label}: session medians left out of the fit" if len(unused) else None)
     for anomaly in growth.anomalies:
         row = table[table["session"] == anomaly.session].iloc[0]
         ax.plot(row["day"], row["median_mm"], "o", ms=14, mfc="none", mec="red", mew=1.5)
@@ -65,7 +74,7 @@ def plot_growth(analysis, curves, ax=None):
     if new_figure:
         fig, ax = plt.subplots(figsize=(8, 4.5))
     for name, growth in analysis.groups.items():
-        plot_group_growth(growth, curves[name], ax=ax, colour=_colour(analysis.groups, name), label=name if len(analysis.groups) > 1 else "fit")
+        plot_group_growth(growth, curves[name], analysis.options.sessions.ci, ax=ax, colour=_colour(analysis.groups, name), label=name if len(analysis.groups) > 1 else "fit")
     ax.set_title(f"Growth over {analysis.overall.sessions['session'].nunique()} sessions; model: {analysis.overall.model}", fontsize=10)
     if new_figure:
         ax.figure.tight_layout()

@@ -104,17 +104,23 @@ def plot_epipolar_over_detections(image_left, image_right, left, right, curve, p
 
 
 def plot_matching_costs(costs, matches=None, ax=None):
-    """Heat maps of the three cost terms and their mean; assigned pairs circled."""
-    terms = (("position", "Lp: epipolar distance / cap"), ("size", "Ls: box size"), ("keypoints", "Lk: keypoint pattern"), ("total", "L = mean(Lp, Ls, Lk)"))
+    """Heat maps of the three cost terms and their mean; assigned pairs circled.
+
+    The terms are ratios of pixels to pixels (:mod:`fishnb.stereo.matching`): their colour bars have no unit.
+    """
+    terms = (("position", "Lp: epipolar distance / cap", "Lp, epipolar distance / cap (no unit)"),
+             ("size", "Ls: box size", "Ls, relative box size difference (no unit)"),
+             ("keypoints", "Lk: keypoint pattern", "Lk, keypoint offsets / box size (no unit)"),
+             ("total", "L = mean(Lp, Ls, Lk)", "L, matching cost (no unit)"))
     fig, axes = figure_axes(ax, 1, 4, figsize=(16, 4))
-    for ax, (name, title) in zip(axes, terms):
+    for ax, (name, title, bar_label) in zip(axes, terms):
         values = np.asarray(getattr(costs, name), float)
         shown = np.where(np.isfinite(values), values, np.nan)
         image = ax.imshow(shown, cmap="viridis_r", vmin=0, vmax=np.nanpercentile(shown, 95) if np.isfinite(shown).any() else 1)
         ax.set_title(title)
         ax.set_xlabel("right detection")
         ax.set_ylabel("left detection")
-        fig.colorbar(image, ax=ax, shrink=0.7)
+        fig.colorbar(image, ax=ax, shrink=0.7, label=bar_label)
         if matches is not None:
             ax.scatter(matches.right, matches.left, s=18, facecolors="none", edgecolors="r", lw=0.8)
     fig.suptitle("Matching costs (white: infinite, beyond the cap); red circles: the assignment")
