@@ -114,3 +114,14 @@ def test_a_session_the_filters_empty_is_named_not_dropped_without_a_word(tmp_pat
     lines = summary_lines(analysis)
     assert "session 2025-03-24: the filters removed all 4 measured rows: no tracks, left out" in lines
     assert "3 sessions with tracks, 3 fitted (median length, 95 % bootstrap interval, IQR):" in lines
+
+
+def test_the_report_says_the_interval_level_the_analysis_used(tmp_path):
+    from fishnb.growth import GrowthOptions, SessionOptions, analyse_growth
+    from fishnb.growth.report import report_markdown
+
+    rows = ["session,length_mm,quality_left,quality_right"] + [f"2025-03-{day:02d},{40 + day + k / 10},high,high" for day in (3, 10, 17) for k in range(6)]
+    table = read_measurements(_write(tmp_path / "m.csv", "\n".join(rows) + "\n"))
+    report = report_markdown(analyse_growth(table, GrowthOptions(sessions=SessionOptions(n_boot=50, ci=0.9), fit_bootstrap=0)), {})
+    assert "the intervals of the session medians are 90 % bootstrap intervals" in report
+    assert "(median length, 90 % bootstrap interval, IQR)" in report and "95 % bootstrap" not in report

@@ -143,6 +143,11 @@ def fit_lines(growth, indent: str = "") -> list[str]:
     return lines
 
 
+def _median_interval(analysis) -> str:
+    """What the session medians' intervals are, at the level the analysis used (``options.sessions.ci``)."""
+    return f"{100 * analysis.options.sessions.ci:g} % bootstrap interval"
+
+
 def summary_lines(analysis) -> list[str]:
     """A readable printed summary of an analysis."""
     removed = ", ".join(f"{k} {v}" for k, v in analysis.filtered_out.items() if v) or "none"
@@ -154,7 +159,7 @@ def summary_lines(analysis) -> list[str]:
         f"{int((tracks['n_measurements'] == 1).sum())} single measurements)",
     ]
     lines += [f"session {s}: the filters removed all {n} measured rows: no tracks, left out" for s, n in analysis.filtered_sessions.items()]
-    ci = f"{100 * analysis.options.sessions.ci:.0f} % bootstrap interval"
+    ci = _median_interval(analysis)
     for name, growth in analysis.groups.items():
         if len(analysis.groups) > 1:
             lines.append(f"group {name}:")
@@ -189,7 +194,8 @@ SESSION_REPORT_COLUMNS = ["group", "session", "day", "n_tracks", "median_mm", "m
 def report_markdown(analysis, figures: dict) -> str:
     """A short Markdown report: data, fits, anomalies, sessions, figures (``figures`` maps a title to a file name)."""
     parts = ["# Growth statistics\n", "Produced by `fishnb growth`. Lengths are medians over tracks (one per fish seen in a clip); "
-             "intervals are 95 % bootstrap intervals; +- values are one standard deviation. Where the measurements carry their "
+             f"the intervals of the session medians are {_median_interval(analysis)}s, those of the differences between groups "
+             "95 % (normal approximation); +- values are one standard deviation. Where the measurements carry their "
              "standard errors, `between_fish_sd_mm` is the real size variation between the fish of a session and "
              "`measurement_sd_mm` the typical measurement error of a track's length (the two add in quadrature to the spread).\n",
              "## Summary\n", "```"]
