@@ -14,7 +14,7 @@ import ipywidgets as widgets
 import matplotlib.pyplot as plt
 from matplotlib.container import Container
 
-from fishnb.geometry.epipolar import DISPLAY_DEPTH_RANGE_MM
+from fishnb.geometry.epipolar import DISPLAY_DEPTH_RANGE_MM, epipolar_bends
 
 # The depths (mm: first, last, count) the calibration explorers evaluate a rig's errors at.
 CALIBRATION_DEPTHS_MM = (20.0, 500.0, 25)
@@ -170,12 +170,12 @@ def epipolar_explorer(rig, uv_left, depth_range_mm=DISPLAY_DEPTH_RANGE_MM) -> wi
         "tilt_x_deg": widgets.FloatSlider(value=0.0, min=-20.0, max=20.0, step=0.5, description="tilt x deg"),
         "tilt_y_deg": widgets.FloatSlider(value=0.0, min=-20.0, max=20.0, step=0.5, description="tilt y deg"),
     }
-    reference = plotting.plot_epipolar_curves(rig, uv_left, depth_range_mm, colours=["0.75"] * len(uv_left))
+    reference = plotting.plot_epipolar_curves(epipolar_bends(rig, uv_left, depth_range_mm), colours=["0.75"] * len(uv_left))
     shown = Redrawn(reference)
 
     def draw(distance_mm, thickness_mm, tilt_x_deg, tilt_y_deg):
         moved = rig.with_port(distance=distance_mm, thickness=thickness_mm, normal=tilted_normal(tilt_x_deg, tilt_y_deg))
-        return shown.update(lambda: plotting.plot_epipolar_curves(moved, uv_left, depth_range_mm, ax=reference.axes[0]))
+        return shown.update(lambda: plotting.plot_epipolar_curves(epipolar_bends(moved, uv_left, depth_range_mm), ax=reference.axes[0]))
 
     return interactive_figure(draw, controls)
 

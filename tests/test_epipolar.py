@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 from hypothesis import given
 
-from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve
+from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve, epipolar_bends
 from fishnb.synth.keypoints import random_fish_in_view
 from tests.geometry_cases import RIG_CASES, rig_from_seed, rig_of_family
 
@@ -25,14 +25,10 @@ def test_true_correspondences_lie_on_the_curve(case):
 
 def test_the_curve_bends_through_glass_and_is_straight_in_air():
     rig = rig_from_seed(11, distortion=False)  # lens distortion would bend even the in-air line
-    uv = jnp.array([[300.0, 250.0]])
     for glass, bends in ((rig, True), (rig.in_air(), False)):
-        curve = glass.epipolar_curve(uv, depth_range_mm=(20.0, 1000.0))
-        points = np.asarray(curve.points_px[0])[np.asarray(curve.valid[0])]
-        chord = points[-1] - points[0]
-        normal = np.array([-chord[1], chord[0]]) / np.linalg.norm(chord)
-        sagitta = np.abs((points - points[0]) @ normal).max()
-        assert (sagitta > 1.0) == bends, sagitta
+        drawn = epipolar_bends(glass, [[300.0, 250.0]], depth_range_mm=(20.0, 1000.0))
+        assert drawn.size_px == tuple(glass.right.size) and len(drawn.points_px[0]) >= 2
+        assert (drawn.sagitta_px[0] > 1.0) == bends, drawn.sagitta_px
 
 
 def test_distance_table_broadcasts_curves_against_pixels():

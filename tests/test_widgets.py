@@ -53,6 +53,7 @@ def assert_same_figure(widget_figure, fresh_figure, rtol=1e-9):
 
 def test_refraction_widget_draws_the_moved_curves_over_the_reference_only(shown):
     from fishnb.formats.rig_file import load_rig
+    from fishnb.geometry import epipolar_bends
 
     rig = load_rig(DATA / "sample" / "rig.json")
     width, height = rig.right.size
@@ -61,9 +62,9 @@ def test_refraction_widget_draws_the_moved_curves_over_the_reference_only(shown)
     distance, *_ = explorer.children[0].children
     distance.value = float(rig.port_left.distance) + 20.0
     distance.value = float(rig.port_left.distance) + 40.0
-    fresh = plotting.plot_epipolar_curves(rig, uv_left, colours=["0.75"] * len(uv_left))
+    fresh = plotting.plot_epipolar_curves(epipolar_bends(rig, uv_left), colours=["0.75"] * len(uv_left))
     moved = rig.with_port(distance=distance.value, thickness=float(rig.port_left.thickness), normal=widgets.tilted_normal(0.0, 0.0))
-    plotting.plot_epipolar_curves(moved, uv_left, ax=fresh.axes[0])
+    plotting.plot_epipolar_curves(epipolar_bends(moved, uv_left), ax=fresh.axes[0])
     assert_same_figure(shown[-1], fresh)
 
 

@@ -8,7 +8,7 @@ points on the camera side of the glass) with NaN and a ``valid`` mask.
 from fishnb.geometry.axial import AxialCrossings, SideView, axial_crossings, side_view
 from fishnb.geometry.camera import Camera, distort, pixel_to_direction, project_in_air, undistort
 from fishnb.geometry.compare import compare_forward_projection
-from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve, epipolar_curve
+from fishnb.geometry.epipolar import EpipolarBends, EpipolarCurve, distance_to_curve, epipolar_bends, epipolar_curve
 from fishnb.geometry.pinhole import fit_underwater_pinhole
 from fishnb.geometry.polynomial import project_polynomial
 from fishnb.geometry.port import FlatPort, Ray, backproject, project, refract
@@ -17,6 +17,7 @@ from fishnb.geometry.triangulate import Triangulation, closest_point, triangulat
 __all__ = [
     "AxialCrossings",
     "Camera",
+    "EpipolarBends",
     "EpipolarCurve",
     "FlatPort",
     "Ray",
@@ -28,6 +29,7 @@ __all__ = [
     "compare_forward_projection",
     "distance_to_curve",
     "distort",
+    "epipolar_bends",
     "epipolar_curve",
     "fit_underwater_pinhole",
     "pixel_to_direction",

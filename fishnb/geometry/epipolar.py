@@ -7,12 +7,14 @@ samples of the ray; samples are spaced uniformly in inverse depth, which
 spaces them nearly uniformly in pixels on the curve.  With the default 512
 samples over 10-1500 mm the chords stay within about 0.1 px of the exact
 curve for rigs like the paper's - far below the 5 px band of the keypoint
-refinement.
+refinement.  :func:`epipolar_bends` measures how far each curve bends from
+its chord, for :func:`fishnb.plotting.plot_epipolar_curves` to draw.
 """
 
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
@@ -97,3 +99,36 @@ def distance_to_curve(
     distance = jnp.sqrt(jnp.take_along_axis(d2, best[..., None], -1)[..., 0])
     point = jnp.take_along_axis(closest, best[..., None, None], -2)[..., 0, :]
     return distance, jnp.where(jnp.isfinite(distance)[..., None], point, jnp.nan)
+
+
+class EpipolarBends(NamedTuple):
+    """Epipolar curves in the right image as a figure draws them, with how far each bends from a straight line."""
+
+    points_px: list  # per left pixel, the (m, 2) valid vertices within one image width of the image; m < 2: nothing to draw
+    sagitta_px: np.ndarray  # (n,) the largest distance of each curve from its chord (the line through its ends); NaN for m < 2
+    size_px: tuple  # (width, height) of the right image
+    depth_range_mm: tuple
+
+
+def epipolar_bends(rig, uv_left, depth_range_mm=DISPLAY_DEPTH_RANGE_MM) -> EpipolarBends:
+    """The epipolar curves of left pixels ``(n, 2)`` in the right image of ``rig``, and their sagittas.
+
+    Vertices further than one image width left or right of the image are
+    dropped: a curve running off to infinity would flatten the figure.  The
+    sagitta is ``max_i |(p_i - p_0) . u|``, ``u`` the unit normal of the
+    chord ``p_m - p_0``; a straight epipolar line has none.
+    """
+    curve = rig.epipolar_curve(np.asarray(uv_left, float), depth_range_mm=depth_range_mm)
+    width, _ = rig.right.size
+    points, sagittas = [], []
+    for curve_px, ok in zip(np.asarray(curve.points_px), np.asarray(curve.valid)):
+        curve_px = curve_px[ok]
+        curve_px = curve_px[(curve_px[:, 0] > -width) & (curve_px[:, 0] < 2 * width)]
+        sagitta = np.nan
+        if len(curve_px) >= 2:
+            chord = curve_px[-1] - curve_px[0]
+            unit = np.array([-chord[1], chord[0]]) / np.linalg.norm(chord)
+            sagitta = np.abs((curve_px - curve_px[0]) @ unit).max()
+        points.append(curve_px)
+        sagittas.append(sagitta)
+    return EpipolarBends(points, np.array(sagittas), tuple(rig.right.size), tuple(depth_range_mm))

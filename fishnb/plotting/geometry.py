@@ -3,7 +3,6 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
-from fishnb.geometry.epipolar import DISPLAY_DEPTH_RANGE_MM
 from fishnb.plotting.axes import figure_axes
 
 
@@ -54,30 +53,22 @@ def plot_axial_crossings(crossings, ax=None):
     return fig
 
 
-def plot_epipolar_curves(rig, uv_left, depth_range_mm=DISPLAY_DEPTH_RANGE_MM, ax=None, colours=None):
-    """Epipolar curves in the right image of left pixels, with the straight chords for comparison.
+def plot_epipolar_curves(bends, ax=None, colours=None):
+    """Epipolar curves in the right image (:func:`fishnb.geometry.epipolar_bends`), with the straight chords for comparison.
 
     Through glass the "line" bends; the inset numbers give the largest
     distance (px) between each curve and its chord.  Curves drawn into a
     given ``ax`` leave its frame, limits, labels and layout to its owner.
     """
-    curve = rig.epipolar_curve(np.asarray(uv_left, float), depth_range_mm=depth_range_mm)
-    points, valid = np.asarray(curve.points_px), np.asarray(curve.valid)
+    width, height = bends.size_px
     new_figure = ax is None
     if new_figure:
-        fig, ax = plt.subplots(figsize=(8, 8 * rig.right.size[1] / rig.right.size[0]))
+        fig, ax = plt.subplots(figsize=(8, 8 * height / width))
     fig = ax.figure
-    width, height = rig.right.size
-    colours = colours or plt.cm.viridis(np.linspace(0, 0.9, len(points)))
-    for curve_px, ok, colour in zip(points, valid, colours):
-        curve_px = curve_px[ok]
-        inside = (curve_px[:, 0] > -width) & (curve_px[:, 0] < 2 * width)
-        curve_px = curve_px[inside]
+    colours = colours or plt.cm.viridis(np.linspace(0, 0.9, len(bends.points_px)))
+    for curve_px, sagitta, colour in zip(bends.points_px, bends.sagitta_px, colours):
         if len(curve_px) < 2:
             continue
-        chord = curve_px[-1] - curve_px[0]
-        unit = np.array([-chord[1], chord[0]]) / np.linalg.norm(chord)
-        sagitta = np.abs((curve_px - curve_px[0]) @ unit).max()
         ax.plot(curve_px[:, 0], curve_px[:, 1], color=colour, lw=1.5)
         ax.plot(curve_px[[0, -1], 0], curve_px[[0, -1], 1], color=colour, lw=0.7, ls="--")
         ax.text(curve_px[-1, 0], curve_px[-1, 1], f" {sagitta:.1f} px", color=colour, fontsize=8)
@@ -88,7 +79,8 @@ def plot_epipolar_curves(rig, uv_left, depth_range_mm=DISPLAY_DEPTH_RANGE_MM, ax
         ax.set_aspect("equal")
         ax.set_xlabel("u right (px)")
         ax.set_ylabel("v right (px)")
-        ax.set_title(f"Refractive epipolar curves ({depth_range_mm[0]:.0f}-{depth_range_mm[1]:.0f} mm behind the glass); dashed: chords")
+        near_mm, far_mm = bends.depth_range_mm
+        ax.set_title(f"Refractive epipolar curves ({near_mm:.0f}-{far_mm:.0f} mm behind the glass); dashed: chords")
         fig.tight_layout()
     return fig
 
