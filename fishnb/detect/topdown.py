@@ -154,22 +154,23 @@ def cut_crops(image: np.ndarray, transforms: np.ndarray, crop_size=CROP_SIZE) ->
     """``(n, H, W, C)`` crops of ``image`` (any number of channels, uint8) under ``transforms`` (crop -> image).
 
     A crop of a pyramid level is cut from that level of the window it
-    samples (:func:`pyramid_window`), not of the whole image: a few fish cost a
-    few small pyrDowns instead of the image's (the same pixels; where the
+    samples (:func:`pyramid_windows`), not of the whole image: a few fish cost
+    a few small pyrDowns instead of the image's (the same pixels; where the
     windows together outgrow the image, its whole pyramid is built once).
     """
     width, height = crop_size
     levels = pyramid_level(transforms)
-    windows = [pyramid_window(image.shape[:2], transform, crop_size, level) for transform, level in zip(transforms, levels)]
-    whole = sum((w[1] - w[0]) * (w[3] - w[2]) for w, level in zip(windows, levels) if level) > image.shape[0] * image.shape[1]
+    windows = pyramid_windows(image.shape[:2], transforms, crop_size, levels)
+    area = np.prod(np.maximum(windows[:, 1::2] - windows[:, ::2], 0), axis=1)
+    whole = area[levels > 0].sum() > image.shape[0] * image.shape[1]
     pyramid = [image]
     for _ in range(int(levels.max(initial=0)) if whole else 0):
         pyramid.append(cv2.pyrDown(pyramid[-1]))
     crops = np.empty((len(transforms), height, width, *image.shape[2:]), dtype=image.dtype)
-    for i, (transform, level, (x0, x1, y0, y1)) in enumerate(zip(transforms, levels, windows)):
+    for i, (transform, level, (x0, x1, y0, y1)) in enumerate(zip(transforms, levels, windows.tolist())):
         if whole or not level:
             source, origin = pyramid[level], (0, 0)
-        elif x1 <= x0 or y1 <= y0:  # the crop lies outside the image
+        elif not area[i]:  # the crop lies outside the image
             crops[i] = PAD_VALUE
             continue
         else:
@@ -183,8 +184,8 @@ def cut_crops(image: np.ndarray, transforms: np.ndarray, crop_size=CROP_SIZE) ->
     return crops
 
 
-def pyramid_window(image_shape: tuple[int, int], transform: np.ndarray, crop_size, level: int) -> tuple[int, int, int, int]:
-    """``(x0, x1, y0, y1)``: the image window whose pyramid ``level`` holds all that a crop under ``transform`` samples.
+def pyramid_windows(image_shape: tuple[int, int], transforms: np.ndarray, crop_size, levels: np.ndarray) -> np.ndarray:
+    """``(n, 4)`` windows ``x0, x1, y0, y1`` of the image whose pyramid level ``levels[i]`` holds all that crop ``i`` samples.
 
     The crop's footprint (its corners one pixel out, for bilinear sampling) at
     that level, grown by :data:`WINDOW_PAD`, with its origin on the level's
@@ -193,13 +194,12 @@ def pyramid_window(image_shape: tuple[int, int], transform: np.ndarray, crop_siz
     """
     width, height = crop_size
     corners = np.array([[-1.0, -1.0], [width, -1.0], [-1.0, height], [width, height]])
-    footprint = (corners @ transform[:, :2].T + transform[:, 2]) / 2**level
-    low = np.floor(footprint.min(axis=0)).astype(int) - WINDOW_PAD
-    high = np.ceil(footprint.max(axis=0)).astype(int) + WINDOW_PAD + 1
-    image_height, image_width = image_shape
-    x0, y0 = (max(int(v), 0) << level for v in low)
-    x1, y1 = min(int(high[0]) << level, image_width), min(int(high[1]) << level, image_height)
-    return x0, x1, y0, y1
+    scale = 2.0 ** levels[:, None, None]
+    footprint = (np.einsum("kj,nij->nki", corners, transforms[:, :, :2]) + transforms[:, None, :, 2]) / scale  # (n, 4 corners, 2)
+    low = (np.floor(footprint.min(axis=1)) - WINDOW_PAD).clip(min=0) * scale[:, 0]
+    high = (np.ceil(footprint.max(axis=1)) + WINDOW_PAD + 1) * scale[:, 0]
+    high = np.minimum(high, [image_shape[1], image_shape[0]])
+    return np.stack([low[:, 0], high[:, 0], low[:, 1], high[:, 1]], axis=1).astype(int)
 
 
 def to_image_px(points_crop: np.ndarray, transforms: np.ndarray) -> np.ndarray:
