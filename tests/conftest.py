@@ -9,7 +9,8 @@ from jaxtyping import install_import_hook
 
 # The shapes in the annotations (jaxtyping) are checked at run time, by beartype, in every function of these modules:
 # the hook rewrites them as they are imported, so it comes before anything imports them.
-install_import_hook(["fishnb.geometry", "fishnb.calibration.refractive"], "beartype.beartype")
+SHAPE_CHECKED = ["fishnb.geometry", "fishnb.calibration.refractive", "fishnb.calibration.covariance"]
+install_import_hook(SHAPE_CHECKED, "beartype.beartype")
 
 import fishnb  # noqa: E402, F401  (turns on float64 before any test builds an array)
 from fishnb import compilation_cache  # noqa: E402

@@ -96,3 +96,14 @@ def test_distortion_gradient_matches_finite_differences():
         axis=1,
     )
     np.testing.assert_allclose(np.asarray(jac), numeric, rtol=1e-7, atol=1e-9)
+
+
+def test_the_shapes_in_the_annotations_are_checked_in_the_tests():
+    """conftest's import hook is on: a rotation vector of 4 numbers is refused by the annotation ``*batch 3``."""
+    from jaxtyping import TypeCheckError
+
+    from fishnb.geometry.rotation import rotvec_to_matrix
+
+    assert rotvec_to_matrix(jnp.zeros(3)).shape == (3, 3)
+    with pytest.raises(TypeCheckError):
+        rotvec_to_matrix(jnp.zeros(4))
