@@ -167,10 +167,10 @@ def chunk_key(settings: dict, rig_json: dict, tank: str, pairs) -> str:
 
 def plan_recording(entry: RecordingEntry, settings: dict, chunk_frames: int = CHUNK_FRAMES) -> tuple[str, list[Chunk], str]:
     """The recording's name, its chunks and a line on it (it is opened and checked, a video offset estimated, here: on a worker when on a cluster)."""
-    from fishnb.formats.rig_file import load_rig
+    from fishnb.formats.detect import load_calibration
     from fishnb.rig import rig_to_dict
 
-    rig = load_rig(entry.rig)
+    rig = load_calibration(entry.rig, dlt=False)
     pairs, line = recording_pairs(entry, rig, settings.get("every_s"), settings.get("offset_frames"))
     rig_json = rig_to_dict(rig)
     chunks = []
@@ -186,7 +186,7 @@ _MODELS: dict = {}
 def _models(detector: dict, rig_path: Path):
     """This process's detector (loaded once per spec) and rig."""
     from fishnb import compilation_cache
-    from fishnb.formats.rig_file import load_rig
+    from fishnb.formats.detect import load_calibration
     from fishnb.stereo.run import OnnxDetector
 
     key = json.dumps(detector, sort_keys=True, default=str)
@@ -195,7 +195,7 @@ def _models(detector: dict, rig_path: Path):
         _MODELS[key] = OnnxDetector(**detector)
     rig_key = ("rig", str(rig_path), Path(rig_path).stat().st_mtime_ns)
     if rig_key not in _MODELS:
-        _MODELS[rig_key] = load_rig(rig_path)
+        _MODELS[rig_key] = load_calibration(rig_path, dlt=False)
     return _MODELS[key], _MODELS[rig_key]
 
 

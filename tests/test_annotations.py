@@ -390,7 +390,8 @@ def test_dive_export_with_head_and_tail_only(tmp_path):
     _image(tmp_path / "frames" / "f2.png", (100, 80))
     path = tmp_path / "corrected.csv"
     path.write_text(VIAME_HEADER + '# metadata,"exported_by: ""dive:python"""\n'
-                    "1,f1.png,0,10,20,60,40,1,-1,fish,1,(atr) quality medium,(trk-atr) tank 3,(kp) head 12 30,(kp) tail 58 31\n"
+                    "1,f1.png,0,10,20,60,40,1,-1,fish,1,(atr) quality medium,(atr) hidden_keypoints eye ventral_fin,(trk-atr) tank 3,"
+                    "(kp) head 12 30,(kp) tail 58 31\n"
                     "2,f2.png,1,0,0,0,0,0.5,-1,fish,0.5,(kp) tail 40 41,(kp) fin 20 20\n")
     back = read_annotations(path, images=tmp_path / "frames")
     first, second = back.images
@@ -413,7 +414,6 @@ VIAME_ROW = "1,a.png,0,1,1,10,10,0.9,-1,fish,0.9,(kp) head 2 5,(kp) tail 9 5"
     (VIAME_ROW.replace(",0.9,-1", ",high,-1"), r"line 2, column 8 \(confidence\): 'high' is not a number"),
     (VIAME_ROW.replace("(kp) tail 9 5", "(kp) tail 9"), r"line 2, column 13: '\(kp\) tail 9' is not '\(kp\) NAME X Y'"),
     (VIAME_ROW + ",(atr) quality superb", r"line 2, field '\(atr\) quality': quality 'superb' is not one of low, medium, high"),
-    (VIAME_ROW + ",(atr) hidden_keypoints eye", r"line 2, field '\(atr\) hidden_keypoints': 'eye' is no keypoint of the row"),
     (VIAME_ROW.replace(",1,1,10,10,", ",1,1,,10,"), r"line 2, columns 4-7 \(box\): give all four"),
     (VIAME_ROW.replace(",1,1,10,10,", ",10,1,1,10,"), r"line 2, columns 4-7 \(box\): the bottom-right corner \(1, 10\) lies left of"),
     ("1,a.png,0,,,,,0.9,-1,fish,0.9,(kp) fin 2 5", r"line 2: neither a box \(columns 4-7\) nor a keypoint"),

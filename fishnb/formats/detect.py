@@ -177,7 +177,7 @@ def annotation_kind(path: str | Path) -> str:
         if yolo_yaml(path) is not None or ((path / "images").is_dir() and (path / "labels").is_dir()):
             return "yolo"
         raise FishnbInputError(f"{path}: a folder without dataset.yaml or images/ + labels/ (a YOLO-pose dataset); "
-                               "give a COCO JSON, a DeepLabCut CSV or a YOLO-pose folder")
+                               "give a COCO JSON, a DeepLabCut or VIAME / DIVE CSV, or a YOLO-pose folder")
     if not path.is_file():
         raise FishnbInputError(f"{path}: no such annotation file or folder")
     with path.open("rb") as handle:

@@ -196,11 +196,8 @@ def read_viame_stereo(directory: str | Path) -> pd.DataFrame:
 def _fish(where: str, row: dict, names: list[str], columns: np.ndarray) -> dict:
     """One row as :func:`fishnb.formats.annotations.labelled_image` takes it; ``names[columns[k]]`` is the VIAME name of
     fishnb's keypoint ``k``."""
+    # DIVE keeps the attributes but only the head and tail points: a hidden keypoint without its (kp) is missing
     hidden = row["attributes"].get(HIDDEN, "").split()
-    unknown = [name for name in hidden if name not in row["keypoints"]]
-    if unknown:
-        raise FishnbInputError(f"{where}, field '(atr) {HIDDEN}': {unknown[0]!r} is no keypoint of the row "
-                               f"(it has {', '.join(row['keypoints']) or 'none'})")
     keypoints, visibility = np.full((N_KEYPOINTS, 2), np.nan), np.zeros(N_KEYPOINTS, np.int64)
     for k, column in enumerate(columns):
         name = names[column] if column >= 0 else None

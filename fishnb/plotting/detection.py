@@ -2,7 +2,7 @@
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.ticker import FuncFormatter, MaxNLocator
+from matplotlib.ticker import FuncFormatter, LogFormatter, MaxNLocator
 
 from fishnb.keypoints import KEYPOINTS
 from fishnb.plotting.axes import figure_axes
@@ -142,7 +142,8 @@ def plot_learning_curves(detector=None, keypoints=None, group: str | None = None
             if column in detector:
                 ax.plot(detector["epoch"], detector[column], marker=".", label=label)
         ax.set_xlabel("epoch")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+        ax.set_xlim(detector["epoch"].min() - 0.5, detector["epoch"].max() + 0.5)  # whole epochs, also for one
         ax.set_ylabel("recall, mAP50 (0-1)")
         ax.set_ylim(0, 1)
         ax.set_title("detector, held-out crops", fontsize=9)
@@ -161,7 +162,7 @@ def plot_learning_curves(detector=None, keypoints=None, group: str | None = None
         ax.set_ylabel("median error (px, full size)")
         ax.set_yscale("log")
         ax.yaxis.set_major_formatter(PLAIN)  # 5, 6, 10 px rather than 5x10^0
-        ax.yaxis.set_minor_formatter(PLAIN)
+        ax.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))  # labelled within 2 decades
         twin = ax.twinx()
         twin.plot(x, 100 * keypoints[f"head_tail_right_{group}"].astype(float), marker=".", color="tab:green", label="head-tail right")
         twin.set_ylabel("head-tail order right (%)")
