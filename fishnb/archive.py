@@ -39,7 +39,7 @@ import pandas as pd
 from fishnb import output
 from fishnb.errors import FishnbInputError
 from fishnb.stereo.config import PipelineConfig
-from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs
+from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs, model_files
 from fishnb.validate import parse_timestamp
 from fishnb.video import THREADS_VARIABLE, VIDEO_SUFFIXES, open_recording
 
@@ -256,8 +256,10 @@ def measure_archive(archive, out, detector: dict | None = None, config: Pipeline
     if importlib.util.find_spec("pyarrow") is None:
         raise FishnbInputError("an archive's table is a Parquet dataset: pip install pyarrow (fishnb's extra: pip install -e '.[parquet]')")
     detector = dict(detector or {})
+    files = model_files(detector.get("model_path"), detector.get("keypoint_model"))
     settings = {"pipeline": asdict(config), "every_s": every_s, "offset_frames": offset_frames,
-                "detector": {k: v for k, v in detector.items() if k not in ("threads", "providers")}}
+                "detector": {k: v for k, v in detector.items() if k not in ("threads", "providers")},
+                "models": {name: output.fingerprint(path) for name, path in files.items()}}  # a chunk of other networks is measured again
     provenance = provenance or output.Provenance("fishnb.archive.measure_archive", settings)
     entries = find_recordings(archive)
     with output.claim(out, provenance, folder=True, overwrite=overwrite) as target:

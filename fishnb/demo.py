@@ -10,6 +10,7 @@
 Everything lands in one folder; a short summary is printed at the end.
 """
 
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
@@ -57,9 +58,12 @@ def demo_ablation(out: Path, detector, timer: StageTimer) -> pd.DataFrame:
 def demo_growth(out: Path, detector, options: GrowthOptions, timer: StageTimer):
     """Measure the multi-session sample and fit growth over its sessions."""
     folder = SAMPLE / "sessions"
-    # All matched fish are kept here; the growth step applies the filters (Qu and Di by default).
+    # All matched fish are kept here; the growth step applies the filters (Qu, Di and the keypoint stage's reprojection limit).
     rows = measure_pairs(load_rig(folder / "rig.json"), find_pairs(folder), detector, out / "sessions_measurements.csv",
-                         PipelineConfig().with_components("none"), timer, progress=True, resume=False)
+                         replace(PipelineConfig().with_components("none"), keypoint_limit=False), timer, progress=True, resume=False)
+    limit = PipelineConfig().with_keypoint_model(detector.keypoint_model).reprojection_limit_px
+    if options.filters.max_reprojection_px is None and limit is not None:  # the keypoint stage's limit, as fishnb measure applies it
+        options = replace(options, filters=replace(options.filters, max_reprojection_px=limit))
     with timer.stage("growth"):
         table = place_in_time(check_measurements(rows, str(out / "sessions_measurements.csv")))
         analysis = analyse_growth(table, options)

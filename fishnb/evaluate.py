@@ -120,12 +120,13 @@ class PairCache(NamedTuple):
 
 
 class DatasetCache(NamedTuple):
-    """A detected dataset: rig, ground truth, scene name and per-pair caches."""
+    """A detected dataset: rig, ground truth, scene name, per-pair caches and the keypoint model's reprojection limit."""
 
     scene: str
     rig: object
     truth: pd.DataFrame
     pairs: list
+    keypoint_max_reprojection_px: float | None = None  # the limit the keypoint model carries (for the [Kp] rows: PipelineConfig)
 
 
 def detect_dataset(folder, detector, timer: StageTimer | None = None, progress: bool = True) -> DatasetCache:
@@ -146,19 +147,26 @@ def detect_dataset(folder, detector, timer: StageTimer | None = None, progress: 
         with timer.stage("read"):
             image_left, image_right = read_pair_images(pair, rig)
             gray = to_gray(image_left), to_gray(image_right)
-        with timer.stage("detect"):
-            left, right = detector(pair.name, image_left, image_right, timer, keypoints=False)
         refined = (None, None)
-        if detector.keypoint_model is not None:
+        if detector.keypoint_model is None:
+            with timer.stage("detect"):
+                left, right = detector(pair.name, image_left, image_right, timer, keypoints=False)
+        else:
+            # One network run for the rows without and with [Kp], each at its own score threshold.
+            alone, with_kp = detector.score_thresholds
+            with timer.stage("detect"):
+                found = detector(pair.name, image_left, image_right, timer, keypoints=False, conf=min(alone, with_kp))
+            left, right = (d.take(d.scores > alone) for d in found)
             with timer.stage("keypoints"):
-                refined = refine_detections(detector.keypoint_model, [image_left, image_right], [left, right], timer)
+                refined = refine_detections(detector.keypoint_model, [image_left, image_right], [d.take(d.scores > with_kp) for d in found], timer)
         cached.append(PairCache(pair.name, left, right, *gray, *refined))
-    return DatasetCache(scene, rig, truth, cached)
+    return DatasetCache(scene, rig, truth, cached, getattr(detector.keypoint_model, "max_reprojection_px", None))
 
 
 def run_config(cache: DatasetCache, config: PipelineConfig, timer: StageTimer | None = None) -> pd.DataFrame:
-    """Measure every cached pair with ``config`` and annotate the rows against the ground truth."""
+    """Measure every cached pair with ``config`` (and the reprojection limit of its keypoint model) and annotate the rows against the ground truth."""
     timer = timer or StageTimer()
+    config = replace(config, keypoint_max_reprojection_px=cache.keypoint_max_reprojection_px)
     tables = [
         measure_pair(cache.rig, *p.detections(config.keypoint_stage), p.gray_left, p.gray_right, config=config, timer=timer, pair=p.name)
         for p in cache.pairs

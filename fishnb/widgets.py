@@ -293,7 +293,8 @@ def ablation_explorer(caches) -> widgets.VBox:
         "min_axis_angle_deg": widgets.FloatSlider(value=base.min_axis_angle_deg, min=0.0, max=80.0, step=5.0, description="angle deg"),
         "epipolar_cap_px": widgets.FloatSlider(value=base.epipolar_cap_px, min=10.0, max=400.0, step=10.0, description="cap px"),
         "band_px": widgets.FloatSlider(value=base.band_px, min=1.0, max=15.0, step=1.0, description="band px"),
-        "max_reprojection_px": widgets.FloatSlider(value=0.0, min=0.0, max=50.0, step=1.0, description="max reproj (0: off)"),
+        # Starts at the limit the keypoint model carries (fishnb measure's default) where every dataset has one, 0: off.
+        "max_reprojection_px": widgets.FloatSlider(value=_common_limit(caches), min=0.0, max=50.0, step=0.1, description="max reproj (0: off)"),
     }
 
     measured = {}
@@ -301,13 +302,20 @@ def ablation_explorer(caches) -> widgets.VBox:
     shown = Redrawn(figure, layout=True)
 
     def draw(Qu, Te, Di, max_reprojection_px, **thresholds):
-        config = replace(base, quality_filter=Qu, template_refinement=Te, direction_filter=Di, max_reprojection_px=max_reprojection_px or None, **thresholds)
+        config = replace(base, quality_filter=Qu, template_refinement=Te, direction_filter=Di, max_reprojection_px=max_reprojection_px or None,
+                         keypoint_limit=False, **thresholds)
         unfiltered = _unfiltered(config)
         if unfiltered not in measured:
             measured[unfiltered] = pd.concat([run_config(cache, unfiltered) for cache in caches], ignore_index=True)
         return shown.update(lambda: _measured_into(ax, measured[unfiltered], config))
 
     return interactive_figure(draw, controls)
+
+
+def _common_limit(caches) -> float:
+    """The reprojection limit the keypoint model of every cache carries, 0.0 where one has none or they differ."""
+    limits = {cache.keypoint_max_reprojection_px for cache in caches}
+    return limits.pop() if len(limits) == 1 and None not in limits else 0.0
 
 
 def _measured_into(ax, rows, config) -> None:

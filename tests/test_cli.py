@@ -1,5 +1,6 @@
 """The fishnb command's parser: flags made from the options dataclasses, and a quick ``fishnb --help``."""
 
+from dataclasses import replace
 import subprocess
 import sys
 
@@ -45,6 +46,24 @@ def test_flags_read_back_as_fields_switches_and_offs():
     assert field_values(args, GrowthOptions, growth.FIT)["absolute_sigma"] is True
     args = build_parser(["synth"]).parse_args(["synth", "--out", "s", "--fish", "3,9", "--image-format", "jpg"])
     assert SynthOptions(**field_values(args, SynthOptions, synth.SCENE, synth.FILES)) == SynthOptions(fish=(3, 9), image_format="jpg")
+
+
+def test_the_reprojection_limit_is_the_keypoint_stages_unless_given_or_off():
+    from fishnb.cli.detector import pipeline_config
+    from fishnb.detect.topdown import load_keypoint_model
+
+    model = load_keypoint_model()
+
+    def limit(*flags, keypoint_stage=True):
+        args = build_parser(["measure"]).parse_args(["measure", "--pairs", "P", "--out", "m.csv", *flags])
+        config = pipeline_config(args, args.filters).with_keypoint_model(model)  # as measure_pairs and detect_dataset take the detector's
+        return replace(config, keypoint_stage=config.keypoint_stage and keypoint_stage).filters.max_reprojection_px
+
+    assert limit() == model.max_reprojection_px is not None
+    assert limit("--max-reprojection-px", "9") == 9.0 == limit("--max-reprojection-px", "9", keypoint_stage=False)
+    assert limit("--max-reprojection-px", "off") is None
+    assert limit("--keypoint-model", "none") is None and limit("--oracle-noise-px", "1") is None  # the limit belongs to the keypoint stage's keypoints
+    assert limit(keypoint_stage=False) is None  # fishnb ablate's rows without [Kp]
 
 
 @pytest.mark.parametrize("command", COMMANDS)

@@ -154,6 +154,9 @@ def test_refined_detections_map_the_network_output_back_to_image_pixels():
     wide = dict(margins, px=2000.0)
     clipped, = refine_detections(KeypointModel(_Session(points), None, "crops", CROP_SIZE, 1.25, wide), [image], [detections])
     np.testing.assert_allclose(clipped.boxes_px[0], [0.0, 0.0, 1000.0, 800.0])  # clipped to the image
+    # the operating point's class weights: (0.1, 0.1, 0.8) times (2, 1, 0.5), normalised again
+    weighted, = refine_detections(KeypointModel(_Session(points), None, "crops", CROP_SIZE, 1.25, quality_weights=(2.0, 1.0, 0.5)), [image], [detections])
+    np.testing.assert_allclose(weighted.quality_prob, np.array([[0.2, 0.1, 0.4]]) / 0.7, rtol=1e-6)
 
 
 def _fish(angle_deg, length, centre, rng):
@@ -196,10 +199,36 @@ def test_two_boxes_on_one_fish_keep_the_better_one():
     other = _along(-50.0, centre=(520.0, 420.0))  # crosses the first fish, ends elsewhere
     keypoints = np.stack([fish, fish[::-1] + 3.0, other, fish + [0.0, 60.0]])  # 2nd: the 1st with its ends swapped, 3 px off
     boxes = np.concatenate([keypoints.min(1) - 5, keypoints.max(1) + 5], axis=1)
-    detections = Detections(boxes, np.array([0.9, 0.8, 0.7, 0.6]), np.zeros(4, int), keypoints, np.ones((4, 5)), np.ones((4, 3)) / 3)
+    high = np.tile([0.1, 0.2, 0.7], (4, 1))  # fish judged high: the crossing one stays, however much the boxes overlap
+    detections = Detections(boxes, np.array([0.9, 0.8, 0.7, 0.6]), np.zeros(4, int), keypoints, np.ones((4, 5)), high)
     kept = one_per_fish(detections)
     np.testing.assert_array_equal(kept.scores, [0.9, 0.7, 0.6])
     assert kept.keypoint_sd_px is None and len(one_per_fish(detections.take([1]))) == 1
+
+
+def test_a_weaker_detection_judged_low_whose_box_overlaps_a_fish_is_dropped():
+    from fishnb.detect.topdown import one_per_fish
+
+    fish = _along(0.0)
+    scattered = fish[[0, 2, 1, 4, 3]] + [[0.0, 20.0], [0.0, -25.0], [0.0, 15.0], [0.0, -10.0], [0.0, 50.0]]  # keypoints found anywhere on it
+    beside = _along(0.0, centre=(500.0, 470.0))  # a fish 70 px below, its box overlapping a third of the first's
+    keypoints = np.stack([fish, scattered, beside])
+    boxes = np.array([[390.0, 370.0, 610.0, 430.0], [395.0, 372.0, 605.0, 432.0], [390.0, 440.0, 610.0, 500.0]])
+    low, high = [0.8, 0.1, 0.1], [0.1, 0.2, 0.7]
+    detections = Detections(boxes, np.array([0.9, 0.5, 0.4]), np.zeros(3, int), keypoints, np.ones((3, 5)), np.array([high, low, low]))
+    np.testing.assert_array_equal(one_per_fish(detections).scores, [0.9, 0.4])
+    np.testing.assert_array_equal(one_per_fish(detections, max_iou=1.0).scores, [0.9, 0.5, 0.4])  # the axis rule alone keeps it
+    judged_high = Detections(boxes, np.array([0.9, 0.5, 0.4]), np.zeros(3, int), keypoints, np.ones((3, 5)), np.array([high, high, low]))
+    np.testing.assert_array_equal(one_per_fish(judged_high).scores, [0.9, 0.5, 0.4])
+
+
+def test_the_score_threshold_is_lower_where_the_keypoint_stage_judges_each_detection():
+    from fishnb.detect.decode import CONF
+    from fishnb.detect.topdown import MIN_SCORE, score_threshold
+
+    model = KeypointModel(None, None, "crops", CROP_SIZE, 1.25)
+    assert score_threshold(None, None) == CONF > score_threshold(None, model) == MIN_SCORE
+    assert score_threshold(0.5, model) == score_threshold(0.5, None) == 0.5
 
 
 def test_a_box_cut_short_gives_way_to_the_whole_fish_whatever_its_score():
@@ -232,3 +261,31 @@ def test_a_model_with_margins_of_another_form_is_refused_with_the_fix(tmp_path):
         onnx.save(model, str(path))
         with pytest.raises(FishnbInputError, match="old.onnx.*python -m fishnb.train.boxes"):
             load_keypoint_model(path)
+
+
+@pytest.mark.parametrize("field, value", [("quality_weights", [2.0, 1.0]), ("quality_weights", [2.0, 0.0, 1.0]), ("quality_weights", "2,1,1"),
+                                          ("max_reprojection_px", -1.0), ("max_reprojection_px", float("nan")), ("max_reprojection_px", True),
+                                          ("sd_scale", 0.0)])
+def test_a_model_with_an_invalid_operating_point_is_refused(tmp_path, field, value):
+    import json
+
+    import onnx
+
+    from fishnb.detect.topdown import METADATA_TOPDOWN, SHIPPED_KEYPOINT_MODEL, load_keypoint_model
+    from fishnb.errors import FishnbInputError
+
+    model = onnx.load(str(SHIPPED_KEYPOINT_MODEL))
+    entry = next(e for e in model.metadata_props if e.key == METADATA_TOPDOWN)
+    entry.value = json.dumps({**json.loads(entry.value), field: value})
+    path = tmp_path / "odd.onnx"
+    onnx.save(model, str(path))
+    with pytest.raises(FishnbInputError, match=f"odd.onnx.*{field}"):
+        load_keypoint_model(path)
+
+
+def test_the_shipped_model_carries_its_operating_point():
+    from fishnb.detect.topdown import load_keypoint_model
+
+    model = load_keypoint_model()
+    assert model.quality_weights is not None and len(model.quality_weights) == 3 and model.quality_weights[1] == 1.0
+    assert 1.0 < model.max_reprojection_px < 20.0

@@ -28,6 +28,9 @@ def test_refitted_boxes_fit_the_labelled_fish_and_the_network_is_unchanged(tmp_p
     assert np.median(centre) < 6.0, centre  # the evaluation maps a box to its fish within 30 px
     settings = json.loads(model.session.get_modelmeta().custom_metadata_map[METADATA_TOPDOWN])
     assert settings["training"]["box_margins_data"][0].startswith("noBG")
+    # the operating point belonged to the old boxes: it is not carried over
+    assert load_keypoint_model().max_reprojection_px is not None and model.max_reprojection_px is None and model.quality_weights is None
+    assert "operating_point" not in settings["training"]
     before, after = onnx.load(str(SHIPPED_KEYPOINT_MODEL)), onnx.load(str(out))
     assert before.graph.SerializeToString() == after.graph.SerializeToString()
     assert "box margins" in capsys.readouterr().out

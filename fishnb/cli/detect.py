@@ -13,6 +13,7 @@ FORMATS = ("table", "coco", "yolo", "viame")
 
 def add_arguments(p) -> None:
     from fishnb.detect.decode import CONF, IOU
+    from fishnb.detect.topdown import MIN_SCORE
     from fishnb.detect.detect import BATCH_SIZE
 
     p.add_argument("images", nargs="+", type=Path, help="image files; give a pair's left and right image next to each other")
@@ -23,7 +24,8 @@ def add_arguments(p) -> None:
                         "(fishnb train): coco (--out FILE.json, for CVAT's COCO Keypoints import or Label Studio), "
                         "yolo (--out DIR: dataset.yaml, images/, labels/; CVAT's Ultralytics YOLO Pose import), "
                         "viame (--out FILE.csv, for DIVE: box, all five keypoints, quality)")
-    p.add_argument("--conf", type=PROBABILITY, default=CONF, help="minimum detection score, in (0, 1] (default %(default)s)")
+    p.add_argument("--conf", type=PROBABILITY, default=None,
+                   help=f"minimum detection score, in (0, 1] (default {CONF:g}; {MIN_SCORE:g} with the keypoint stage, which judges each detection again)")
     p.add_argument("--iou", type=PROBABILITY, default=IOU, help="NMS IoU threshold, in (0, 1] (default %(default)s)")
     p.add_argument("--batch", type=number(1, 256, integer=True), default=BATCH_SIZE, help="images per network call (default %(default)s: one stereo pair)")
     p.add_argument("--without-quality", action="store_true", help="run a model that has no quality head (quality 'unknown')")

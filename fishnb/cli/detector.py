@@ -10,9 +10,25 @@ from fishnb.validate import number
 MODEL_HELP = ("ONNX detector, or a model folder from fishnb train (with its keypoint stage); "
               "default: the shipped data/models/fishnb-yolo11n-pose-quality.onnx")
 # The PipelineConfig fields that measure and ablate set.
+OFF = "off"
+
+
+def _limit_or_off(text: str):
+    """A positive number of pixels, or ``off``."""
+    import argparse
+
+    if text.strip().lower() == OFF:
+        return OFF
+    try:
+        return number(0, 10_000, low_open=True)(text)
+    except argparse.ArgumentTypeError as err:
+        raise argparse.ArgumentTypeError(f"{err}, or {OFF}") from None
+
+
 PIPELINE = {
-    "max_reprojection_px": Flag("also drop matches whose keypoints miss each other by more than PX (RMS reprojection; default: off, as the paper)",
-                                number(0, 10_000, low_open=True), metavar="PX"),
+    "max_reprojection_px": Flag("also drop matches whose keypoints miss each other by more than PX (RMS reprojection); 'off': never "
+                                "(default: the limit the keypoint model carries, where it runs; off without it, as the paper)",
+                                _limit_or_off, metavar="PX|off", off=OFF),
 }
 
 
@@ -31,6 +47,7 @@ def add_detector_options(p) -> None:
     """The network or the oracle, its keypoint stage and score threshold, and the reprojection filter."""
     from fishnb.detect.decode import CONF
     from fishnb.detect.oracle import NOISE_SEED
+    from fishnb.detect.topdown import MIN_SCORE
     from fishnb.stereo.config import PipelineConfig
 
     source = p.add_mutually_exclusive_group()
@@ -38,7 +55,8 @@ def add_detector_options(p) -> None:
     source.add_argument("--oracle-noise-px", type=PIXELS, metavar="SIGMA", default=None,
                         help="instead of the network, ground-truth keypoints (truth.csv) with Gaussian noise of SIGMA px")
     add_keypoint_model_option(p)
-    p.add_argument("--conf", type=PROBABILITY, default=CONF, help="minimum detection score, in (0, 1] (default %(default)s)")
+    p.add_argument("--conf", type=PROBABILITY, default=None,
+                   help=f"minimum detection score, in (0, 1] (default {CONF:g}; {MIN_SCORE:g} with the keypoint stage, which judges each detection again)")
     p.add_argument("--seed", type=SEED, default=NOISE_SEED, help="seed of the oracle's noise (default %(default)s)")
     add_fields(p, PipelineConfig, PIPELINE)
 
@@ -52,7 +70,7 @@ def pipeline_config(args, components: str | None = None):
     config = PipelineConfig() if components is None else PipelineConfig().with_components(components)
     # The oracle's keypoints are the truth: it has no keypoint stage.
     keypoint_stage = args.keypoint_model is not False and args.oracle_noise_px is None
-    return replace(config, **field_values(args, PipelineConfig, PIPELINE), keypoint_stage=keypoint_stage)
+    return replace(config, **field_values(args, PipelineConfig, PIPELINE), keypoint_stage=keypoint_stage, keypoint_limit=args.max_reprojection_px != OFF)
 
 
 def detector(args, folder: Path | None):

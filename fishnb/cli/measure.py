@@ -50,7 +50,7 @@ def run(args, timer) -> int:
     from dataclasses import replace
 
     from fishnb.formats.detect import load_calibration
-    from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs
+    from fishnb.stereo.run import StereoPair, find_pairs, measure_pairs, model_files
     from fishnb.validate import check_distinct
 
     sources = [args.pairs, args.left or args.right, args.video_left or args.video_right, args.video, args.recordings]
@@ -78,8 +78,11 @@ def run(args, timer) -> int:
         if args.session:
             pairs = [p if p.session else replace(p, session=args.session) for p in pairs]
         pair_detector = detector(args, args.pairs)
-    rows = measure_pairs(rig, pairs, pair_detector, args.out, config, timer, progress=True, resume=not args.no_resume,
-                         provenance=provenance(args, reads=("pairs", "left", "right", "video_left", "video_right", "video")), overwrite=args.overwrite)
+    record = provenance(args, reads=("pairs", "left", "right", "video_left", "video_right", "video"))
+    if args.oracle_noise_px is None:  # the networks' files, the shipped ones too: a table of other models is not resumed
+        record = replace(record, inputs={**record.inputs, **{f"{name}_file": path for name, path in model_files(args.model, args.keypoint_model).items()}})
+    rows = measure_pairs(rig, pairs, pair_detector, args.out, config, timer, progress=True, resume=not args.no_resume, provenance=record,
+                         overwrite=args.overwrite)
     measured = rows[rows["status"] == "measured"] if len(rows) else rows
     print(f"{len(pairs)} pair(s), {len(rows)} matched fish, {len(measured)} measured with {config.components} -> {args.out}")
     if len(measured):

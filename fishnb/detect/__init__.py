@@ -5,7 +5,7 @@ from fishnb.detect.detect import detect, detect_arrays, detection_columns, read_
 from fishnb.detect.letterbox import Letterbox
 from fishnb.detect.model import SHIPPED_MODEL, DetectorModel, load_detector
 from fishnb.detect.oracle import OracleDetector
-from fishnb.detect.topdown import SHIPPED_KEYPOINT_MODEL, KeypointModel, load_keypoint_model
+from fishnb.detect.topdown import SHIPPED_KEYPOINT_MODEL, KeypointModel, load_keypoint_model, score_threshold
 
 __all__ = [
     "SHIPPED_KEYPOINT_MODEL",
@@ -22,4 +22,5 @@ __all__ = [
     "load_detector",
     "load_keypoint_model",
     "read_image",
+    "score_threshold",
 ]

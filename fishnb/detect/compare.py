@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from fishnb.detect.decode import box_iou
 from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, QUALITY_CLASSES
 from fishnb.stereo.matching import greedy_assignment
 from fishnb.validate import read_image
@@ -31,16 +32,6 @@ __all__ = [
 
 MAX_CENTRE_PX = 30.0
 TRUTH_AXIS, PREDICTED_AXIS = "ground truth", "predicted"
-
-
-def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """``(n, m)`` IoU of two sets of x1, y1, x2, y2 boxes."""
-    top_left = np.maximum(boxes_a[:, None, :2], boxes_b[None, :, :2])
-    bottom_right = np.minimum(boxes_a[:, None, 2:], boxes_b[None, :, 2:])
-    inter = np.prod(np.clip(bottom_right - top_left, 0, None), axis=2)
-    area_a = np.prod(boxes_a[:, 2:] - boxes_a[:, :2], axis=1)
-    area_b = np.prod(boxes_b[:, 2:] - boxes_b[:, :2], axis=1)
-    return inter / (area_a[:, None] + area_b[None, :] - inter + 1e-12)
 
 
 def match_boxes(iou: np.ndarray, threshold: float = 0.5) -> list[tuple[int, int]]:

@@ -54,6 +54,16 @@ def select_candidates(output: np.ndarray, n_classes: int, conf: float) -> tuple[
     return np.nonzero(best > conf)
 
 
+def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """``(n, m)`` IoU of two sets of x1, y1, x2, y2 boxes."""
+    top_left = np.maximum(boxes_a[:, None, :2], boxes_b[None, :, :2])
+    bottom_right = np.minimum(boxes_a[:, None, 2:], boxes_b[None, :, 2:])
+    inter = np.prod(np.clip(bottom_right - top_left, 0, None), axis=2)
+    area_a = np.prod(boxes_a[:, 2:] - boxes_a[:, :2], axis=1)
+    area_b = np.prod(boxes_b[:, 2:] - boxes_b[:, :2], axis=1)
+    return inter / (area_a[:, None] + area_b[None, :] - inter + 1e-12)
+
+
 def non_max_suppression(boxes_xyxy: np.ndarray, scores: np.ndarray, classes: np.ndarray, iou: float, max_det: int) -> np.ndarray:
     """Indices kept by per-class NMS, best first (OpenCV's ``NMSBoxesBatched``; IoU > ``iou`` suppresses)."""
     if len(scores) == 0:

@@ -14,10 +14,10 @@ import numpy as np
 import pandas as pd
 
 from fishnb import validate
-from fishnb.detect.decode import CONF, IOU, MAX_DET, Detections, decode_batch
+from fishnb.detect.decode import IOU, MAX_DET, Detections, decode_batch
 from fishnb.detect.letterbox import Letterbox, fit_batch, letterbox_blob
 from fishnb.detect.model import DetectorModel, run_network
-from fishnb.detect.topdown import KeypointModel, refine_detections
+from fishnb.detect.topdown import KeypointModel, refine_detections, score_threshold
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import QUALITY_CLASSES, QUALITY_UNKNOWN, quality_names
 from fishnb.timing import StageTimer
@@ -71,7 +71,7 @@ def prepare_batch(model: DetectorModel, images_bgr: list[np.ndarray], rect: bool
 def detect_arrays(
     model: DetectorModel,
     images_bgr: list[np.ndarray],
-    conf: float = CONF,
+    conf: float | None = None,
     iou: float = IOU,
     max_det: int = MAX_DET,
     rect: bool = True,
@@ -87,6 +87,8 @@ def detect_arrays(
     ``keypoint_model``: the keypoint stage [Kp] finds every detection's
     keypoints again in full-resolution crops (all crops of the batch in one call).
     ``prepared``: :func:`prepare_batch` of these images, made beforehand.
+    ``conf``: the score threshold (default: :func:`fishnb.detect.topdown.score_threshold`,
+    0.25 for the detector alone, 0.15 with the keypoint stage).
     """
     timer = timer or StageTimer()
     if prepared is None:
@@ -95,7 +97,7 @@ def detect_arrays(
     with timer.stage("network"):
         output = run_network(model, prepared.blob)
     with timer.stage("postprocess"):
-        found = decode_batch(output, prepared.letterboxes, len(model.class_names), len(model.keypoints), conf, iou, max_det)
+        found = decode_batch(output, prepared.letterboxes, len(model.class_names), len(model.keypoints), score_threshold(conf, keypoint_model), iou, max_det)
     if keypoint_model is None:
         return found
     with timer.stage("keypoints"):
@@ -131,7 +133,7 @@ def detect(
     model: DetectorModel,
     images,
     names: list[str] | None = None,
-    conf: float = CONF,
+    conf: float | None = None,
     iou: float = IOU,
     max_det: int = MAX_DET,
     batch_size: int = BATCH_SIZE,

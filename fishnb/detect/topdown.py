@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from fishnb.detect.decode import Detections
+from fishnb.detect.decode import CONF, Detections, box_iou
 from fishnb.detect.letterbox import PAD_VALUE, to_blob
 from fishnb.detect.model import on_gpu, open_session, run_session
 from fishnb.errors import FishnbInputError
@@ -45,6 +45,10 @@ CROP_SIZE = (192, 80)  # (width, height) of the crop, crop pixels
 MARGIN = 1.25  # the crop's width over the box's extent along the fish axis
 MIN_SPREAD = 0.3  # keypoints spread over less than this share of the box diagonal: use the box's long side
 MAX_END_SHIFT = 0.15  # a detection whose ends lie this close (share of the length) to another's axis is on that fish
+BOX_IOU = 0.5  # a detection judged low whose drawn box overlaps a better one's more than this is on that fish
+# The detector's score threshold where the keypoint stage runs: it judges every detection again at full resolution
+# and drops the second ones on a fish (one_per_fish), so weaker detections are worth keeping (README, The keypoint stage).
+MIN_SCORE = 0.15
 DORSAL = KEYPOINTS.index("dorsal_fin")
 MIN_VISIBLE = 0.5  # the box is drawn from the keypoints only where all of them are this likely visible
 
@@ -60,6 +64,9 @@ class KeypointModel:
     margin: float
     box_margins: dict | None = None  # see :func:`keypoint_boxes`; None: the detector's boxes stay
     sd_scale: float = 1.0  # the network's standard deviations times this match its held-out errors
+    # The operating point fitted on calibration sets (python -m fishnb.train.operating); None: the network's own.
+    quality_weights: tuple[float, float, float] | None = None  # the quality probabilities times these, normalised again
+    max_reprojection_px: float | None = None  # the reprojection limit matches of these keypoints pass (PipelineConfig)
 
 
 def load_keypoint_model(path: str | Path | None = None, providers: list[str] | None = None, threads: int | None = None) -> KeypointModel:
@@ -86,9 +93,27 @@ def load_keypoint_model(path: str | Path | None = None, providers: list[str] | N
                                f"'dorsal' and 'ventral', one each for 'snout', 'tail' and 'px'; fit them again with "
                                f"`python -m fishnb.train.boxes {path.name} --data TRAINING_SETS --out NEW.onnx`)")
     sd_scale = settings.get("sd_scale", 1.0)
-    if not (isinstance(sd_scale, (int, float)) and np.isfinite(sd_scale) and sd_scale > 0):
+    if not _positive_numbers([sd_scale], 1):
         raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has an invalid 'sd_scale' ({sd_scale!r}; a positive number)")
-    return KeypointModel(session, path, session.get_inputs()[0].name, crop_size, margin, box_margins, float(sd_scale))
+    weights, limit = settings.get("quality_weights"), settings.get("max_reprojection_px")
+    if weights is not None and not _positive_numbers(weights, len(QUALITY_CLASSES)):
+        raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has invalid 'quality_weights' ({weights!r}; "
+                               f"{len(QUALITY_CLASSES)} positive numbers, for {', '.join(QUALITY_CLASSES)})")
+    if limit is not None and not _positive_numbers([limit], 1):
+        raise FishnbInputError(f"{path}: its '{METADATA_TOPDOWN}' metadata has an invalid 'max_reprojection_px' ({limit!r}; a positive number)")
+    return KeypointModel(session, path, session.get_inputs()[0].name, crop_size, margin, box_margins, float(sd_scale),
+                         None if weights is None else tuple(map(float, weights)), None if limit is None else float(limit))
+
+
+def score_threshold(conf: float | None, keypoint_model: "KeypointModel | None") -> float:
+    """The detector's score threshold: ``conf`` where given, else the detector's own (0.25) or, with the keypoint stage, :data:`MIN_SCORE`."""
+    return conf if conf is not None else MIN_SCORE if keypoint_model is not None else CONF
+
+
+def _positive_numbers(values, count: int) -> bool:
+    """Whether ``values`` is a list of ``count`` finite positive numbers (not bools)."""
+    return (isinstance(values, list) and len(values) == count
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0 for v in values))
 
 
 def _valid_box_margins(box_margins) -> bool:
@@ -302,7 +327,9 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
     deviation of an isotropic error of the same mean square; ``k`` the
     model's ``sd_scale``, the RMS of error over predicted standard deviation
     on the held-out fish of its best epoch), and its
-    ``quality_prob`` the network's, judged at full resolution; where all five
+    ``quality_prob`` the network's, judged at full resolution (times the
+    model's ``quality_weights`` and normalised again, where it carries them:
+    the class priors of its operating point); where all five
     keypoints are likely visible and the model carries ``box_margins``, the
     box is drawn around the keypoints (:func:`keypoint_boxes`: the detector's
     box centres are off by 30 px and more on a tenth of the large fish, at its
@@ -322,7 +349,7 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
     for image, d, t in zip(images_bgr, detections, transforms):
         part = slice(start, start + len(d))
         scale = np.hypot(t[:, 0, 0], t[:, 1, 0])[:, None]
-        quality = np.exp(output.quality[part] - output.quality[part].max(axis=1, keepdims=True))
+        quality = np.exp(output.quality[part] - output.quality[part].max(axis=1, keepdims=True)) * (model.quality_weights or 1.0)
         keypoints, visible = to_image_px(output.keypoints[part], t), 1 / (1 + np.exp(-output.visible[part]))
         boxes = d.boxes_px
         if model.box_margins is not None:
@@ -341,7 +368,7 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
     return [one_per_fish(d) for d in out]
 
 
-def one_per_fish(detections: Detections, max_share: float = MAX_END_SHIFT) -> Detections:
+def one_per_fish(detections: Detections, max_share: float = MAX_END_SHIFT, max_iou: float = BOX_IOU) -> Detections:
     """The detections without those that lie on another's fish: two boxes on one fish.
 
     Detection ``j`` lies on detection ``i``'s fish when both of its ends
@@ -354,7 +381,12 @@ def one_per_fish(detections: Detections, max_share: float = MAX_END_SHIFT) -> De
     The detector's non-maximum suppression keeps two boxes on one fish when
     they overlap by less than its IoU threshold (common for thin, diagonal
     fish); the keypoint stage finds ends on one axis in both, which no two
-    fish share.
+    fish share.  Then a detection that the keypoint stage judged ``low``
+    goes where its box overlaps a better-scoring detection's by an IoU above
+    ``max_iou`` (boxes as the keypoint stage drew them): a second, weak
+    detection on a fish, often of a part of it, whose keypoints land
+    anywhere on it.  A crossing fish judged ``medium`` or ``high`` stays
+    whatever the overlap.
     """
     ends = detections.keypoints_px[:, [MOUTH, CAUDAL]]
     if len(ends) < 2:
@@ -370,4 +402,13 @@ def one_per_fish(detections: Detections, max_share: float = MAX_END_SHIFT) -> De
     mutual = on & on.T
     earlier = np.tril(np.ones_like(on), k=-1).astype(bool)  # detections come best first
     dropped = (on.T & ~mutual).any(axis=1) | (mutual & earlier).any(axis=1)
-    return detections.take(~dropped)
+    kept = detections.take(~dropped)
+    if not kept.quality_prob.shape[1]:
+        return kept
+    # A detection judged low whose box overlaps a better-scoring one's by more than max_iou (boxes as drawn) is on that fish.
+    low = kept.quality_prob.argmax(axis=1) == QUALITY_CLASSES.index("low")
+    overlap = box_iou(kept.boxes_px, kept.boxes_px) > max_iou
+    gone = np.zeros(len(kept), bool)
+    for j in np.flatnonzero(low):
+        gone[j] = bool(np.any(overlap[:j, j] & ~gone[:j]))
+    return kept.take(~gone)

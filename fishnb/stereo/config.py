@@ -24,7 +24,13 @@ class PipelineConfig:
     fish with a box aspect ``w / h < min_aspect`` or whose mouth -> caudal-fin
     line is less than ``min_axis_angle_deg`` from the optical axis.
     :attr:`filters` is the one filter type (:mod:`fishnb.stereo.filters`)
-    these switches and thresholds make.
+    these switches and thresholds make.  A keypoint model may carry the
+    reprojection limit its keypoints' matches pass (fitted on calibration
+    sets, :mod:`fishnb.train.operating`): :meth:`with_keypoint_model` takes
+    it (:func:`fishnb.stereo.measure_pairs` and
+    :func:`fishnb.evaluate.detect_dataset` do, from their detector), and it
+    applies where [Kp] runs, ``max_reprojection_px`` is unset and
+    ``keypoint_limit`` is on.
 
     ``matching`` (see :mod:`fishnb.stereo.matching`): ``"paper"`` is the
     paper's cost ``L = (Lp + Ls + Lk) / 3`` with ``Lp`` the box centre's
@@ -65,8 +71,12 @@ class PipelineConfig:
     min_aspect: float = _PAPER_FILTERS.min_box_aspect
     min_axis_angle_deg: float = _PAPER_FILTERS.min_direction_angle_deg
     # Beyond the paper: drop matches whose five keypoints do not meet in 3D
-    # (RMS reprojection error above this, px; VIAME uses 20).  None = off.
+    # (RMS reprojection error above this, px; VIAME uses 20).  None: the
+    # keypoint model's limit where [Kp] runs and keypoint_limit is on, else off.
     max_reprojection_px: float | None = _PAPER_FILTERS.max_reprojection_px
+    keypoint_limit: bool = True
+    # The limit the keypoint model carries, set by with_keypoint_model (measure_pairs and detect_dataset call it).
+    keypoint_max_reprojection_px: float | None = None
     # Triangulation: polish each 3D keypoint on its reprojection error.
     refine_points: bool = False
 
@@ -77,8 +87,19 @@ class PipelineConfig:
             min_quality=self.min_quality if self.quality_filter else None,
             min_box_aspect=self.min_aspect if self.direction_filter else None,
             min_direction_angle_deg=self.min_axis_angle_deg if self.direction_filter else None,
-            max_reprojection_px=self.max_reprojection_px,
+            max_reprojection_px=self.reprojection_limit_px,
         )
+
+    @property
+    def reprojection_limit_px(self) -> float | None:
+        """The reprojection limit that applies: ``max_reprojection_px`` if set, else the keypoint model's where [Kp] runs."""
+        if self.max_reprojection_px is not None:
+            return self.max_reprojection_px
+        return self.keypoint_max_reprojection_px if self.keypoint_stage and self.keypoint_limit else None
+
+    def with_keypoint_model(self, model) -> "PipelineConfig":
+        """A copy with the reprojection limit that ``model`` (a :class:`fishnb.detect.topdown.KeypointModel`, or None) ships."""
+        return replace(self, keypoint_max_reprojection_px=getattr(model, "max_reprojection_px", None))
 
     @property
     def components(self) -> str:

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from fishnb import output
-from fishnb.detect.decode import CONF, IOU
+from fishnb.detect.decode import IOU
 from fishnb.errors import FishnbInputError
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import measure_pair
@@ -128,13 +128,15 @@ class OnnxDetector:
     """The ONNX detector of :mod:`fishnb.detect`, run on both images of a pair in one batch, then the keypoint stage [Kp].
 
     ``keypoint_model``: a keypoint-stage ONNX file, ``None`` for the shipped
-    one, or ``False`` for none (the detector's own keypoints).  ``providers``:
+    one, or ``False`` for none (the detector's own keypoints).  ``conf``: the
+    score threshold (default 0.25 alone, 0.15 with the keypoint stage:
+    :func:`fishnb.detect.topdown.score_threshold`).  ``providers``:
     onnxruntime's execution providers for both networks (default: a GPU
     provider when one is installed, see :func:`fishnb.detect.model.default_providers`);
     ``threads`` caps each network's CPU threads (default: onnxruntime's, one per core).
     """
 
-    def __init__(self, model_path=None, conf: float = CONF, iou: float = IOU, allow_without_quality: bool = False, keypoint_model=None, providers=None,
+    def __init__(self, model_path=None, conf: float | None = None, iou: float = IOU, allow_without_quality: bool = False, keypoint_model=None, providers=None,
                  threads: int | None = None):
         from fishnb.detect import SHIPPED_MODEL, load_detector
         from fishnb.detect.topdown import load_keypoint_model
@@ -149,13 +151,39 @@ class OnnxDetector:
 
         return prepare_batch(self.model, [image_left, image_right])
 
-    def __call__(self, pair: str, image_left, image_right, timer: StageTimer, keypoints: bool = True, prepared=None):
-        """Detections of both images; ``keypoints``: with the keypoint stage (when the detector has one); ``prepared``: :meth:`prepare` of the pair."""
+    @property
+    def score_thresholds(self) -> tuple[float, float]:
+        """The detector's score thresholds without and with the keypoint stage (``conf`` for both where given)."""
+        from fishnb.detect.topdown import score_threshold
+
+        return score_threshold(self.conf, None), score_threshold(self.conf, self.keypoint_model)
+
+    def __call__(self, pair: str, image_left, image_right, timer: StageTimer, keypoints: bool = True, prepared=None, conf: float | None = None):
+        """Detections of both images; ``keypoints``: with the keypoint stage (when the detector has one); ``prepared``: :meth:`prepare` of the pair;
+        ``conf``: a score threshold instead of the detector's (:attr:`score_thresholds`)."""
         from fishnb.detect import detect_arrays
 
         keypoint_model = self.keypoint_model if keypoints else None
-        left, right = detect_arrays(self.model, [image_left, image_right], self.conf, self.iou, timer=timer, keypoint_model=keypoint_model, prepared=prepared)
+        left, right = detect_arrays(self.model, [image_left, image_right], self.conf if conf is None else conf, self.iou, timer=timer,
+                                    keypoint_model=keypoint_model, prepared=prepared)
         return left, right
+
+
+def model_files(model_path=None, keypoint_model=None) -> dict:
+    """The files the networks of ``OnnxDetector(model_path, keypoint_model=keypoint_model)`` are read from (a model folder's
+    files; the shipped ones for None; no keypoint model for ``False``): what makes its detections, for a resumable output's record."""
+    from fishnb.detect import SHIPPED_MODEL
+    from fishnb.detect.model import FOLDER_DETECTOR
+    from fishnb.detect.topdown import FOLDER_KEYPOINTS, SHIPPED_KEYPOINT_MODEL
+
+    def file(path, shipped, in_folder):
+        path = Path(path) if path is not None else shipped
+        return path / in_folder if path.is_dir() else path
+
+    files = {"model": file(model_path, SHIPPED_MODEL, FOLDER_DETECTOR)}
+    if keypoint_model is not False:
+        files["keypoint_model"] = file(keypoint_model, SHIPPED_KEYPOINT_MODEL, FOLDER_KEYPOINTS)
+    return files
 
 
 def pair_units(pairs: list[StereoPair]) -> dict:
@@ -186,8 +214,11 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
     pairs are read and letterboxed ahead of the networks, and as many
     measured behind them, by ``workers`` threads each; ``prefetch=0`` runs
     everything in order on this thread.  The rows are the same either way.
+    ``config`` takes the reprojection limit of the detector's keypoint model
+    (:meth:`PipelineConfig.with_keypoint_model`).
     """
     timer = timer or StageTimer()
+    config = config.with_keypoint_model(getattr(detector, "keypoint_model", None))
     if out is None:
         return _measure_all(rig, pairs, detector, None, config, timer, progress, prefetch, workers)
     provenance = provenance or measure_provenance(config, rig)

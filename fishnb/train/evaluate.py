@@ -7,7 +7,8 @@ image resolution, per dataset (one per scene):
   with ultralytics' OKS (keypoint sigmas ``1 / nk``, area ``0.53 w h`` of the
   labelled box) and AP integration, at ``conf = 0.001`` as ultralytics' val;
   box mAP likewise with box IoU;
-- at the operating point (``conf = 0.25``): detections matched greedily to
+- at the operating point (``conf`` 0.25, 0.15 with the keypoint stage:
+  :func:`fishnb.detect.topdown.score_threshold`): detections matched greedily to
   labelled fish by box IoU >= 0.5 (best score first); box recall per labelled
   quality; the share of detections that sit on a fish another detection took;
   keypoint error in px of matched fish (keypoints labelled visible); the
@@ -23,10 +24,10 @@ import numpy as np
 import pandas as pd
 
 from fishnb.detect import detect
-from fishnb.detect.decode import CONF
 from fishnb.detect.compare import (
     HEAD_TAIL_MIN, QualityConfusion, box_iou, head_tail_summary, keypoint_array, match_labelled, quality_confusion, quality_labels, quality_pairs,
 )
+from fishnb.detect.topdown import score_threshold
 from fishnb.keypoints import KEYPOINTS, QUALITY_CLASSES
 from fishnb.train.dataset import LabelledImage
 
@@ -61,7 +62,7 @@ def greedy_correct(similarity: np.ndarray, thresholds: np.ndarray) -> np.ndarray
     return correct
 
 
-def evaluate_detector(model, items: list[LabelledImage], conf: float = CONF, batch_size: int = 2, keypoint_model=None,
+def evaluate_detector(model, items: list[LabelledImage], conf: float | None = None, batch_size: int = 2, keypoint_model=None,
                       average_precision: bool = True, progress: bool = False) -> dict:
     """The metrics of the module docstring for ``model`` on ``items`` (a flat dict, JSON-ready).
 
@@ -79,7 +80,8 @@ def evaluate_detector(model, items: list[LabelledImage], conf: float = CONF, bat
         operating = detect(model, paths, names=names, conf=conf, batch_size=batch_size, keypoint_model=keypoint_model, progress=progress)
         by_image_operating = dict(tuple(operating.groupby("image", sort=False)))
     else:
-        by_image_operating = {name: rows[rows["score"] >= conf] for name, rows in table.groupby("image", sort=False)}
+        threshold = score_threshold(conf, None)
+        by_image_operating = {name: rows[rows["score"] > threshold] for name, rows in table.groupby("image", sort=False)}
     by_image = dict(tuple(table.groupby("image", sort=False))) if table is not None else {}
     pose_tp, box_tp, scores, matched, qualities, duplicates, detections = [], [], [], [], [], 0, 0
     empty = (table if table is not None else operating).iloc[:0]
