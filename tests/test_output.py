@@ -180,6 +180,34 @@ def test_a_table_of_other_pairs_or_settings_is_not_resumed(datasets, tmp_path, c
     assert main([*argv, *second(datasets), "--overwrite"]) == 0
 
 
+def test_a_table_of_other_networks_is_not_resumed(datasets, tmp_path, capsys, monkeypatch):
+    """The networks' files are inputs of a measurement table, the shipped ones too: after the shipped keypoint model changed
+    (here its operating point), the same command does not add rows to a table the old one made."""
+    import json
+
+    import onnx
+
+    import fishnb.detect.topdown as topdown
+
+    shipped = tmp_path / "models" / topdown.SHIPPED_KEYPOINT_MODEL.name
+    shipped.parent.mkdir()
+    shipped.write_bytes(topdown.SHIPPED_KEYPOINT_MODEL.read_bytes())
+    monkeypatch.setattr(topdown, "SHIPPED_KEYPOINT_MODEL", shipped)
+    left = sorted((datasets / "a" / "images" / "left").iterdir())[0]
+    argv = ["measure", "--left", str(left), "--right", str(datasets / "a" / "images" / "right" / left.name), "--rig", str(datasets / "a" / "rig.json"),
+            "--out", str(tmp_path / "kp.csv")]
+    assert main(argv) == 0
+    before = (tmp_path / "kp.csv").read_bytes()
+    assert main(argv) == 0 and (tmp_path / "kp.csv").read_bytes() == before  # the same models: resumed, nothing to do
+    model = onnx.load(str(shipped))
+    entry = next(e for e in model.metadata_props if e.key == topdown.METADATA_TOPDOWN)
+    entry.value = json.dumps({**json.loads(entry.value), "max_reprojection_px": 2.0})
+    onnx.save(model, str(shipped))
+    capsys.readouterr()
+    assert main(argv) == 2
+    assert "--overwrite" in capsys.readouterr().err and (tmp_path / "kp.csv").read_bytes() == before
+
+
 def test_another_single_pair_into_the_same_table_is_refused(datasets, tmp_path, capsys):
     left = sorted((datasets / "a" / "images" / "left").iterdir())
     out = tmp_path / "one.csv"
