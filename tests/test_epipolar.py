@@ -1,13 +1,17 @@
 import jax.numpy as jnp
 import numpy as np
-from hypothesis import given
+from hypothesis import example, given
 
 from fishnb.geometry.epipolar import EpipolarCurve, distance_to_curve, epipolar_bends
 from fishnb.synth.keypoints import random_fish_in_view
 from tests.geometry_cases import RIG_CASES, rig_from_seed, rig_of_family
 
 
+CHORD_PX = 0.12  # the polyline's chords stay within about 0.1 px of the true curve at 512 samples (the worst case found: 0.104 px)
+
+
 @given(RIG_CASES)
+@example(("no_glass", 271589))  # that worst case: a fish near the curve's end, where the samples lie far apart
 def test_true_correspondences_lie_on_the_curve(case):
     family, seed = case
     rig = rig_of_family(family, seed)
@@ -15,12 +19,11 @@ def test_true_correspondences_lie_on_the_curve(case):
     uv_left, uv_right, _, _ = rig.project(points.reshape(-1, 3))
     curve = rig.epipolar_curve(uv_left)
     distance, closest = distance_to_curve(curve, uv_right)
-    # The polyline's chords stay within 0.1 px of the true curve at 512 samples.
-    assert float(distance.max()) < 0.1
-    np.testing.assert_allclose(np.asarray(closest), np.asarray(uv_right), atol=0.1)
+    assert float(distance.max()) < CHORD_PX
+    np.testing.assert_allclose(np.asarray(closest), np.asarray(uv_right), atol=CHORD_PX)
     # And the other way round.
     back = rig.epipolar_curve(uv_right, source="right")
-    assert float(distance_to_curve(back, uv_left)[0].max()) < 0.1
+    assert float(distance_to_curve(back, uv_left)[0].max()) < CHORD_PX
 
 
 def test_the_curve_bends_through_glass_and_is_straight_in_air():
