@@ -61,7 +61,7 @@ def demo_growth(out: Path, detector, options: GrowthOptions, timer: StageTimer):
     # All matched fish are kept here; the growth step applies the filters (Qu, Di and the keypoint stage's reprojection limit).
     rows = measure_pairs(load_rig(folder / "rig.json"), find_pairs(folder), detector, out / "sessions_measurements.csv",
                          replace(PipelineConfig().with_components("none"), keypoint_limit=False), timer, progress=True, resume=False)
-    limit = PipelineConfig().with_keypoint_model(detector.keypoint_model).reprojection_limit_px
+    limit = getattr(detector.keypoint_model, "max_reprojection_px", None)
     if options.filters.max_reprojection_px is None and limit is not None:  # the keypoint stage's limit, as fishnb measure applies it
         options = replace(options, filters=replace(options.filters, max_reprojection_px=limit))
     with timer.stage("growth"):

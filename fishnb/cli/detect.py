@@ -13,8 +13,8 @@ FORMATS = ("table", "coco", "yolo", "viame")
 
 def add_arguments(p) -> None:
     from fishnb.detect.decode import CONF, IOU
-    from fishnb.detect.topdown import MIN_SCORE
     from fishnb.detect.detect import BATCH_SIZE
+    from fishnb.detect.topdown import MIN_SCORE
 
     p.add_argument("images", nargs="+", type=Path, help="image files; give a pair's left and right image next to each other")
     p.add_argument("--model", type=Path, default=None, help=MODEL_HELP)

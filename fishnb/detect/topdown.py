@@ -105,6 +105,12 @@ def load_keypoint_model(path: str | Path | None = None, providers: list[str] | N
                          None if weights is None else tuple(map(float, weights)), None if limit is None else float(limit))
 
 
+def weigh_quality(quality: np.ndarray, weights) -> np.ndarray:
+    """Class probabilities (or any positive scores, ``(n, 3)``) times ``weights`` (None: the same), normalised to sum to 1."""
+    quality = quality * (1.0 if weights is None else np.asarray(weights, float))
+    return quality / quality.sum(axis=1, keepdims=True)
+
+
 def score_threshold(conf: float | None, keypoint_model: "KeypointModel | None") -> float:
     """The detector's score threshold: ``conf`` where given, else the detector's own (0.25) or, with the keypoint stage, :data:`MIN_SCORE`."""
     return conf if conf is not None else MIN_SCORE if keypoint_model is not None else CONF
@@ -349,7 +355,7 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
     for image, d, t in zip(images_bgr, detections, transforms):
         part = slice(start, start + len(d))
         scale = np.hypot(t[:, 0, 0], t[:, 1, 0])[:, None]
-        quality = np.exp(output.quality[part] - output.quality[part].max(axis=1, keepdims=True)) * (model.quality_weights or 1.0)
+        quality = weigh_quality(np.exp(output.quality[part] - output.quality[part].max(axis=1, keepdims=True)), model.quality_weights)
         keypoints, visible = to_image_px(output.keypoints[part], t), 1 / (1 + np.exp(-output.visible[part]))
         boxes = d.boxes_px
         if model.box_margins is not None:
@@ -362,7 +368,7 @@ def refine_detections(model: KeypointModel, images_bgr: list[np.ndarray], detect
             keypoints_px=keypoints,
             keypoint_conf=visible,
             keypoint_sd_px=model.sd_scale * scale * np.sqrt(np.exp(2 * output.log_scale[part]).sum(axis=-1)),
-            quality_prob=quality / quality.sum(axis=1, keepdims=True),
+            quality_prob=quality,
         ))
         start = part.stop
     return [one_per_fish(d) for d in out]

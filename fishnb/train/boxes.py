@@ -51,5 +51,6 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     return run_script(p.prog, lambda: f"{args.out}: box margins {json.dumps(refit_box_margins(Path(args.model), args.data, Path(args.out)))}")
 
+
 if __name__ == "__main__":
     raise SystemExit(main())

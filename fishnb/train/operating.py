@@ -81,15 +81,14 @@ def class_recalls(probs: np.ndarray, labels: np.ndarray, weights) -> np.ndarray:
 
 def fit_quality_weights(sets: list[tuple[np.ndarray, np.ndarray]], low_recall: float = LOW_RECALL,
                         grid: np.ndarray = WEIGHT_GRID) -> tuple[tuple[float, float, float], dict]:
-    """``((w_low, 1, 1), record)``: the smallest ``w_low`` of ``grid`` (1 or more) with which ``low`` fish are predicted ``low`` at
+    """``((w_low, 1, 1), record)``: the smallest ``w_low`` of ``grid`` (ascending) with which ``low`` fish are predicted ``low`` at
     least ``low_recall`` of the time in every set of ``sets`` (:func:`quality_labels`), else the largest; the record holds the
     per-class recalls it gives (the mean over the sets) and their mean, the balanced accuracy.
 
     Only ``low`` is weighted: which fish are ``high``, what [Qu] keeps and
     the growth tables measure, stays the network's decision.
     """
-    candidates = [float(w) for w in grid if w >= 1.0]
-    for w_low in candidates:
+    for w_low in map(float, grid):
         recalls = np.array([class_recalls(p, y, (w_low, 1.0, 1.0)) for p, y in sets])
         if recalls[:, 0].min() >= low_recall:
             break
@@ -101,9 +100,10 @@ def fit_quality_weights(sets: list[tuple[np.ndarray, np.ndarray]], low_recall: f
 
 def reweighted(cache, weights):
     """A detected dataset with its keypoint-stage quality probabilities times ``weights``, normalised again."""
+    from fishnb.detect.topdown import weigh_quality
+
     def scaled(d):
-        q = d.quality_prob * np.asarray(weights)
-        return replace(d, quality_prob=q / q.sum(axis=1, keepdims=True))
+        return replace(d, quality_prob=weigh_quality(d.quality_prob, weights))
 
     return cache._replace(pairs=[p._replace(left_kp=scaled(p.left_kp), right_kp=scaled(p.right_kp)) for p in cache.pairs])
 
@@ -132,9 +132,7 @@ def fit_operating_point(keypoint_model: Path, datasets: list, out: Path, model: 
                         low_recall: float = LOW_RECALL, progress: bool = False, min_good: int = MIN_GOOD) -> dict:
     """Write ``out``: ``keypoint_model`` with the quality weights and reprojection limit fitted on ``datasets`` (module docstring); returns the record."""
     from fishnb.evaluate import detect_dataset
-    from fishnb.stereo.run import OnnxDetector
-
-    from fishnb.stereo.run import model_files
+    from fishnb.stereo.run import OnnxDetector, model_files
 
     keypoint_model, out = Path(keypoint_model), Path(out)
     check_paths(keypoint_model, out, [model_files(model, False)["model"], *datasets])
