@@ -1,5 +1,5 @@
 """Stereo pipeline speed on the embedded sample: refinement vs its naive reference, pairs per second end to end
-(pipelined, against the same pairs in order), the share of a pair's time spent outside the two networks, and
+(in lanes, against the same pairs one at a time on all cores), the share of a pair's time spent outside the two networks, and
 the share that the standard errors of the lengths take."""
 
 import time
@@ -65,42 +65,47 @@ def calibrated(rig):
     return rig.with_extra(calibration={"uncertainty": {"names": list(PARAMETER_NAMES), "covariance": np.diag(CALIBRATION_SD**2).tolist()}})
 
 
-def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = True, quick: bool = False, chunk: int = 11) -> dict:
-    """Pairs per second with the shipped models, pipelined (the default) and in order, with a calibrated rig.
+def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = True, quick: bool = False) -> dict:
+    """Pairs per second with the shipped models in lanes (the default, :mod:`fishnb.lanes`) and one pair at a time, with a calibrated rig.
 
+    The baseline is the pipeline one pair at a time on this thread with
+    networks on all cores (``OnnxDetector(lanes=1)``: the previous release's
+    way); the default runs pairs in lanes with single-thread networks.
     After a warm-up pass over each folder (JAX compiles one function per
-    padded shape: compilation excluded), chunks of ``chunk`` pairs run
-    first in order (``prefetch=0``: the baseline), then pipelined, so that a
-    busy moment of a shared machine hits both alike.
-    In order nothing runs beside the networks, so their time there is what
-    the two networks alone cost (the detector's and, with [Kp], the keypoint
-    stage's onnxruntime calls); the non-network share is one minus that over
-    the wall time, i.e. what a pair costs beyond its networks.  The split per
-    stage is that of the run in order (stages of the pipelined run overlap).
-    The uncertainty share is the ``uncertainty`` stage (standard errors of
-    every length and 3D keypoint) over the time in order.
+    padded shape: compilation excluded), each folder runs first one pair at
+    a time, then in lanes, so that a busy moment of a shared machine hits
+    both alike (and each run ends with one lane alone on its last pair, as
+    a run of ``fishnb measure`` does).  One at a time nothing runs beside the
+    networks, so their time there is what the two networks alone cost on
+    all cores (the detector's and, with [Kp], the keypoint stage's
+    onnxruntime calls); the non-network share is one minus that over the
+    wall time, i.e. what a pair costs beyond its networks.  The split per
+    stage is that of the baseline (in lanes the stages overlap).  The
+    uncertainty share is the ``uncertainty`` stage (standard errors of every
+    length and 3D keypoint) over the baseline's time.
     """
-    detector = OnnxDetector(keypoint_model=None if keypoint_stage else False)
+    kp = None if keypoint_stage else False
+    detectors = {"sequential": OnnxDetector(keypoint_model=kp, lanes=1), "lanes": OnnxDetector(keypoint_model=kp)}
     config = replace(PipelineConfig().with_components(components), keypoint_stage=keypoint_stage)
-    modes = {"sequential": 0, "pipelined": 2}
-    timers, wall, n_pairs = {mode: StageTimer() for mode in modes}, dict.fromkeys(modes, 0.0), 0
+    timers, wall, n_pairs = {mode: StageTimer() for mode in detectors}, dict.fromkeys(detectors, 0.0), 0
     for folder in folders:
         rig = calibrated(load_rig(folder / "rig.json"))
         pairs = find_pairs(folder)[: 4 if quick else None]
-        measure_pairs(rig, pairs, detector, config=config, progress=False, prefetch=0)  # every padded shape compiled
-        for start in range(0, len(pairs), chunk):
-            for mode, prefetch in modes.items():
-                begin = time.perf_counter()
-                measure_pairs(rig, pairs[start : start + chunk], detector, config=config, timer=timers[mode], progress=False, prefetch=prefetch)
-                wall[mode] += time.perf_counter() - begin
+        for detector in detectors.values():
+            measure_pairs(rig, pairs, detector, config=config, progress=False)  # every padded shape compiled
+        for mode, detector in detectors.items():
+            begin = time.perf_counter()
+            measure_pairs(rig, pairs, detector, config=config, timer=timers[mode], progress=False)
+            wall[mode] += time.perf_counter() - begin
         n_pairs += len(pairs)
     in_order = timers["sequential"]
     network = sum(in_order.seconds.get(stage, 0.0) for stage in NETWORK_STAGES)
     key = config.components.replace(",", "_")
     results = {
-        f"pipeline_{key}_pairs_per_s": n_pairs / wall["pipelined"],
+        f"pipeline_{key}_pairs_per_s": n_pairs / wall["lanes"],
         f"pipeline_{key}_sequential_pairs_per_s": n_pairs / wall["sequential"],
-        f"pipeline_{key}_non_network_share": 1.0 - network / wall["pipelined"],
+        f"pipeline_{key}_lanes": detectors["lanes"].lanes,
+        f"pipeline_{key}_non_network_share": 1.0 - network / wall["lanes"],
         f"pipeline_{key}_sequential_non_network_share": 1.0 - network / wall["sequential"],
         f"pipeline_{key}_uncertainty_share": in_order.seconds.get("uncertainty", 0.0) / wall["sequential"],
         f"pipeline_{key}_networks_s_per_pair": network / n_pairs,

@@ -199,13 +199,13 @@ def _models(detector: dict, rig_path: Path):
     return _MODELS[key], _MODELS[rig_key]
 
 
-def measure_chunk(chunk: Chunk, detector: dict, config: PipelineConfig, folder: Path, prefetch: int = 0) -> tuple[str, int]:
+def measure_chunk(chunk: Chunk, detector: dict, config: PipelineConfig, folder: Path, lanes: int | None = 1) -> tuple[str, int]:
     """Measure one chunk and write its rows atomically to ``folder / chunk.file``; returns the file name and the number of rows.
 
-    ``prefetch`` as in :func:`fishnb.stereo.measure_pairs`: 0 (one thread) on a cluster's workers, 2 in a process of its own.
+    ``lanes`` as in :func:`fishnb.stereo.measure_pairs`: one (this thread) on a cluster's workers, the detector's in a process of its own.
     """
     model, rig = _models(detector, chunk.rig)
-    rows = measure_pairs(rig, list(chunk.pairs), model, None, config, progress=False, prefetch=prefetch)
+    rows = measure_pairs(rig, list(chunk.pairs), model, None, config, progress=False, lanes=lanes)
     rows.insert(0, "tank", chunk.tank)
     rows.insert(1, "recording", chunk.recording)
     output.write_table(rows, Path(folder) / chunk.file)
@@ -258,7 +258,7 @@ def measure_archive(archive, out, detector: dict | None = None, config: Pipeline
     detector = dict(detector or {})
     files = model_files(detector.get("model_path"), detector.get("keypoint_model"))
     settings = {"pipeline": asdict(config), "every_s": every_s, "offset_frames": offset_frames,
-                "detector": {k: v for k, v in detector.items() if k not in ("threads", "providers")},
+                "detector": {k: v for k, v in detector.items() if k not in ("threads", "providers", "lanes")},
                 "models": {name: output.fingerprint(path) for name, path in files.items()}}  # a chunk of other networks is measured again
     provenance = provenance or output.Provenance("fishnb.archive.measure_archive", settings)
     entries = find_recordings(archive)
@@ -274,7 +274,7 @@ def measure_archive(archive, out, detector: dict | None = None, config: Pipeline
         target.plan([f"chunks/{chunk.file}" for chunk in chunks])
         log(f"{len(chunks)} chunk(s) of {sum(len(c.pairs) for c in chunks)} pairs; {len(chunks) - len(todo)} done before, {len(todo)} to measure")
         with tqdm(total=len(chunks), initial=len(chunks) - len(todo), desc="measure", unit="chunk", disable=not progress) as bar:
-            for name, _ in _run(measure_chunk, todo, client, bar, detector=detector, config=config, folder=chunk_dir, prefetch=0 if client else 2):
+            for name, _ in _run(measure_chunk, todo, client, bar, detector=detector, config=config, folder=chunk_dir, lanes=1 if client else None):
                 target.add(chunk_dir / name)
         for torn in chunk_dir.glob(f".*{output.TEMP_MARK}*"):  # left by a worker killed while writing; its chunk was written again
             torn.unlink(missing_ok=True)

@@ -12,6 +12,7 @@
 """
 
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import NamedTuple
 
@@ -23,6 +24,7 @@ from fishnb.detect.topdown import refine_detections
 from fishnb.errors import FishnbInputError
 from fishnb.formats.rig_file import load_rig
 from fishnb.keypoints import QUALITY_CLASSES, quality_names
+from fishnb.lanes import in_order
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import measure_pair
 from fishnb.stereo.refine import to_gray
@@ -129,8 +131,8 @@ class DatasetCache(NamedTuple):
     keypoint_max_reprojection_px: float | None = None  # the limit the keypoint model carries (for the [Kp] rows: PipelineConfig)
 
 
-def detect_dataset(folder, detector, timer: StageTimer | None = None, progress: bool = True) -> DatasetCache:
-    """Read and detect every pair of a dataset folder (synthetic layout) once."""
+def detect_dataset(folder, detector, timer: StageTimer | None = None, progress: bool = True, lanes: int | None = None) -> DatasetCache:
+    """Read and detect every pair of a dataset folder (synthetic layout) once, ``lanes`` pairs at a time (default the detector's, :mod:`fishnb.lanes`)."""
     folder = Path(folder)
     timer = timer or StageTimer()
     rig = load_rig(folder / "rig.json")
@@ -138,29 +140,32 @@ def detect_dataset(folder, detector, timer: StageTimer | None = None, progress: 
     meta = folder / "meta.json"
     scene = read_dataset_meta(meta).get("scene", folder.name)
     pairs = find_pairs(folder)
+    cached = in_order(partial(_detect_pair, rig, detector, timer), pairs, lanes or getattr(detector, "lanes", 1))
     if progress:
         from tqdm.auto import tqdm
 
-        pairs = tqdm(pairs, desc=f"detect {scene}", unit="pair")
-    cached = []
-    for pair in pairs:
-        with timer.stage("read"):
-            image_left, image_right = read_pair_images(pair, rig)
-            gray = to_gray(image_left), to_gray(image_right)
-        refined = (None, None)
-        if detector.keypoint_model is None:
-            with timer.stage("detect"):
-                left, right = detector(pair.name, image_left, image_right, timer, keypoints=False)
-        else:
-            # One network run for the rows without and with [Kp], each at its own score threshold.
-            alone, with_kp = detector.score_thresholds
-            with timer.stage("detect"):
-                found = detector(pair.name, image_left, image_right, timer, keypoints=False, conf=min(alone, with_kp))
-            left, right = (d.take(d.scores > alone) for d in found)
-            with timer.stage("keypoints"):
-                refined = refine_detections(detector.keypoint_model, [image_left, image_right], [d.take(d.scores > with_kp) for d in found], timer)
-        cached.append(PairCache(pair.name, left, right, *gray, *refined))
-    return DatasetCache(scene, rig, truth, cached, getattr(detector.keypoint_model, "max_reprojection_px", None))
+        cached = tqdm(cached, desc=f"detect {scene}", unit="pair", total=len(pairs))
+    return DatasetCache(scene, rig, truth, list(cached), getattr(detector.keypoint_model, "max_reprojection_px", None))
+
+
+def _detect_pair(rig, detector, timer: StageTimer, pair) -> PairCache:
+    """One pair's images read and detected, without and (where the detector has it) with the keypoint stage."""
+    with timer.stage("read"):
+        image_left, image_right = read_pair_images(pair, rig)
+        gray = to_gray(image_left), to_gray(image_right)
+    refined = (None, None)
+    if detector.keypoint_model is None:
+        with timer.stage("detect"):
+            left, right = detector(pair.name, image_left, image_right, timer, keypoints=False)
+    else:
+        # One network run for the rows without and with [Kp], each at its own score threshold.
+        alone, with_kp = detector.score_thresholds
+        with timer.stage("detect"):
+            found = detector(pair.name, image_left, image_right, timer, keypoints=False, conf=min(alone, with_kp))
+        left, right = (d.take(d.scores > alone) for d in found)
+        with timer.stage("keypoints"):
+            refined = refine_detections(detector.keypoint_model, [image_left, image_right], [d.take(d.scores > with_kp) for d in found], timer)
+    return PairCache(pair.name, left, right, *gray, *refined)
 
 
 def run_config(cache: DatasetCache, config: PipelineConfig, timer: StageTimer | None = None) -> pd.DataFrame:

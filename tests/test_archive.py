@@ -49,6 +49,11 @@ def test_recordings_are_found_by_folder_names_or_listed(recordings, tmp_path):
         listed.unlink()
 
 
+def test_lanes_are_for_one_process_not_a_cluster(recordings, tmp_path, capsys):
+    assert main(["measure", "--recordings", str(recordings), "--workers", "2", "--lanes", "2", "--out", str(tmp_path / "o")]) == 2
+    assert "--lanes is for one process" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
 def test_the_archive_becomes_one_table_partitioned_by_tank_and_session(recordings, in_process):
     out, rows = in_process
     assert len(rows) and not rows["fish"].duplicated().any()

@@ -156,11 +156,39 @@ def test_an_interrupted_measure_resumes_byte_for_byte_and_cuts_a_torn_row(datase
     assert resumed.read_bytes() == whole.read_bytes()
 
 
+def test_a_measure_interrupted_in_lanes_resumes_byte_for_byte(datasets, tmp_path, monkeypatch):
+    """Interrupted while two pairs run at once: what was written is the rows of whole pairs in order, and the resumed table is the whole one."""
+    whole, resumed = tmp_path / "whole.csv", tmp_path / "resumed.csv"
+    assert _measure(datasets / "a", whole) == 0
+    calls, measure_pair = [], OracleDetector.__call__
+
+    def terminated_at_the_third_pair(self, pair, *args, **kwargs):
+        calls.append(pair)
+        if len(calls) == 3:
+            signal.raise_signal(signal.SIGTERM)
+        return measure_pair(self, pair, *args, **kwargs)
+
+    monkeypatch.setattr(OracleDetector, "__call__", terminated_at_the_third_pair)
+    assert _measure(datasets / "a", resumed, "--lanes", "2") == 130
+    assert not resumed.exists() or whole.read_bytes().startswith(resumed.read_bytes())
+    monkeypatch.setattr(OracleDetector, "__call__", measure_pair)
+    assert _measure(datasets / "a", resumed, "--lanes", "2") == 0
+    assert resumed.read_bytes() == whole.read_bytes()
+
+
 def test_resume_skips_finished_pairs(datasets, tmp_path, monkeypatch):
     out = tmp_path / "m.csv"
     assert _measure(datasets / "a", out) == 0
     monkeypatch.setattr(OracleDetector, "__call__", lambda *a, **k: pytest.fail("a finished pair was measured again"))
     assert _measure(datasets / "a", out) == 0
+
+
+def test_the_number_of_lanes_is_not_a_setting(datasets, tmp_path, monkeypatch):
+    """The rows do not depend on how many pairs run at once: a table made one pair at a time resumes in lanes."""
+    out = tmp_path / "m.csv"
+    assert _measure(datasets / "a", out, "--lanes", "1") == 0
+    monkeypatch.setattr(OracleDetector, "__call__", lambda *a, **k: pytest.fail("a finished pair was measured again"))
+    assert _measure(datasets / "a", out, "--lanes", "3") == 0
 
 
 @pytest.mark.parametrize("second, message", [

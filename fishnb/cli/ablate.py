@@ -28,7 +28,7 @@ def run(args, timer) -> int:
     summaries, measurements, confusions = [], [], []
     with claim(args, args.out, folder=True):
         for folder in args.datasets:
-            cache = detect_dataset(folder, detector(args, folder), timer)
+            cache = detect_dataset(folder, detector(args, folder), timer, lanes=args.lanes)
             rows, measured = ablate([cache], pipeline_config(args), timer=timer)
             summaries.append(rows)
             measurements.append(measured)

@@ -16,7 +16,7 @@ SEED = number(0, 2**32 - 1, integer=True)
 PIXELS = number(0, 100)
 # Options that do not change what a command writes: they stay out of its outputs' records.
 _NOT_SETTINGS = frozenset({"command", "argv", "run", "out", "viame", "timings", "timings_json", "overwrite", "no_resume", "no_progress", "workers",
-                           "scheduler", "chunk_frames", "csv"})
+                           "scheduler", "chunk_frames", "csv", "lanes"})
 
 
 class Parser(argparse.ArgumentParser):

@@ -58,6 +58,9 @@ def add_detector_options(p) -> None:
     p.add_argument("--conf", type=PROBABILITY, default=None,
                    help=f"minimum detection score, in (0, 1] (default {CONF:g}; {MIN_SCORE:g} with the keypoint stage, which judges each detection again)")
     p.add_argument("--seed", type=SEED, default=NOISE_SEED, help="seed of the oracle's noise (default %(default)s)")
+    p.add_argument("--lanes", type=number(1, 64, integer=True), default=None, metavar="N",
+                   help="pairs worked on at once, each on a thread of its own, the networks' CPU threads shared out among them "
+                        "(default: one per core, up to 4; 2 on a GPU; 1: one pair at a time, networks on all cores); the rows are the same")
     add_fields(p, PipelineConfig, PIPELINE)
 
 
@@ -78,7 +81,7 @@ def detector(args, folder: Path | None):
     from fishnb.stereo.run import OnnxDetector
 
     if args.oracle_noise_px is None:
-        return OnnxDetector(args.model, conf=args.conf, keypoint_model=args.keypoint_model)
+        return OnnxDetector(args.model, conf=args.conf, keypoint_model=args.keypoint_model, lanes=args.lanes)
     from fishnb.detect.oracle import OracleDetector
     from fishnb.evaluate import read_truth
 

@@ -82,7 +82,7 @@ def run(args, timer) -> int:
     if args.oracle_noise_px is None:  # the networks' files, the shipped ones too: a table of other models is not resumed
         record = replace(record, inputs={**record.inputs, **{f"{name}_file": path for name, path in model_files(args.model, args.keypoint_model).items()}})
     rows = measure_pairs(rig, pairs, pair_detector, args.out, config, timer, progress=True, resume=not args.no_resume, provenance=record,
-                         overwrite=args.overwrite)
+                         overwrite=args.overwrite, lanes=args.lanes)
     measured = rows[rows["status"] == "measured"] if len(rows) else rows
     print(f"{len(pairs)} pair(s), {len(rows)} matched fish, {len(measured)} measured with {config.components} -> {args.out}")
     if len(measured):
@@ -125,6 +125,10 @@ def _run_archive(args, config) -> int:
     if args.rig is not None or args.session is not None:
         raise FishnbInputError("an archive names each recording's rig (rig.json) and session itself (README, Recordings and archives): leave out --rig and --session")
     archive_detector = {"model_path": args.model, "conf": args.conf, "keypoint_model": args.keypoint_model}
+    if args.lanes and (args.workers or args.scheduler):
+        raise FishnbInputError("--lanes is for one process: on a Dask cluster each worker measures one pair at a time (more pairs at once: more workers)")
+    if args.lanes:
+        archive_detector["lanes"] = args.lanes
     if (args.workers or args.scheduler) and importlib.util.find_spec("distributed") is None:
         raise FishnbInputError("--workers and --scheduler need Dask: pip install 'dask[distributed]' (or fishnb's extra: pip install -e '.[cluster]')")
     if args.scheduler:

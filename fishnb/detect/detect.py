@@ -8,14 +8,13 @@ keypoint, in original-image pixels (fishnb's centre convention).
 """
 
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 
 from fishnb import validate
 from fishnb.detect.decode import IOU, MAX_DET, Detections, decode_batch
-from fishnb.detect.letterbox import Letterbox, fit_batch, letterbox_blob
+from fishnb.detect.letterbox import fit_batch, letterbox_blob
 from fishnb.detect.model import DetectorModel, run_network
 from fishnb.detect.topdown import KeypointModel, refine_detections, score_threshold
 from fishnb.errors import FishnbInputError
@@ -51,23 +50,6 @@ def _as_bgr(image, name: str) -> np.ndarray:
     return np.ascontiguousarray(image[..., :3])
 
 
-class PreparedBatch(NamedTuple):
-    """A batch of images made ready for the network: each image's letterbox and the ``(B, 3, H, W)`` input."""
-
-    letterboxes: list[Letterbox]
-    blob: np.ndarray
-
-
-def prepare_batch(model: DetectorModel, images_bgr: list[np.ndarray], rect: bool = True) -> PreparedBatch:
-    """The letterboxes and the network input of a batch of BGR images (see :func:`detect_arrays` for ``rect``).
-
-    Apart from :func:`detect_arrays` so that it can run ahead, on another
-    thread, while the network works on the previous batch (OpenCV releases the GIL).
-    """
-    boxes = fit_batch([(im.shape[1], im.shape[0]) for im in images_bgr], model.input_size, model.stride if rect else None)
-    return PreparedBatch(boxes, letterbox_blob(images_bgr, boxes))
-
-
 def detect_arrays(
     model: DetectorModel,
     images_bgr: list[np.ndarray],
@@ -77,7 +59,6 @@ def detect_arrays(
     rect: bool = True,
     timer: StageTimer | None = None,
     keypoint_model: KeypointModel | None = None,
-    prepared: PreparedBatch | None = None,
 ) -> list[Detections]:
     """Detections of a batch of BGR images, run through the network in one call.
 
@@ -86,18 +67,17 @@ def detect_arrays(
     (same scale, fewer pixels; ultralytics' predictor does the same).
     ``keypoint_model``: the keypoint stage [Kp] finds every detection's
     keypoints again in full-resolution crops (all crops of the batch in one call).
-    ``prepared``: :func:`prepare_batch` of these images, made beforehand.
     ``conf``: the score threshold (default: :func:`fishnb.detect.topdown.score_threshold`,
     0.25 for the detector alone, 0.15 with the keypoint stage).
     """
     timer = timer or StageTimer()
-    if prepared is None:
-        with timer.stage("preprocess"):
-            prepared = prepare_batch(model, images_bgr, rect)
+    with timer.stage("preprocess"):
+        letterboxes = fit_batch([(im.shape[1], im.shape[0]) for im in images_bgr], model.input_size, model.stride if rect else None)
+        blob = letterbox_blob(images_bgr, letterboxes)
     with timer.stage("network"):
-        output = run_network(model, prepared.blob)
+        output = run_network(model, blob)
     with timer.stage("postprocess"):
-        found = decode_batch(output, prepared.letterboxes, len(model.class_names), len(model.keypoints), score_threshold(conf, keypoint_model), iou, max_det)
+        found = decode_batch(output, letterboxes, len(model.class_names), len(model.keypoints), score_threshold(conf, keypoint_model), iou, max_det)
     if keypoint_model is None:
         return found
     with timer.stage("keypoints"):

@@ -6,12 +6,10 @@ and ``truth.csv``) or any folder with ``left/`` and ``right/`` subfolders of
 images paired by file name.
 """
 
-import contextlib
 import json
 import os
-from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +18,7 @@ import pandas as pd
 from fishnb import output
 from fishnb.detect.decode import IOU
 from fishnb.errors import FishnbInputError
+from fishnb.lanes import in_order
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.pipeline import measure_pair
 from fishnb.stereo.refine import to_gray
@@ -132,24 +131,25 @@ class OnnxDetector:
     score threshold (default 0.25 alone, 0.15 with the keypoint stage:
     :func:`fishnb.detect.topdown.score_threshold`).  ``providers``:
     onnxruntime's execution providers for both networks (default: a GPU
-    provider when one is installed, see :func:`fishnb.detect.model.default_providers`);
-    ``threads`` caps each network's CPU threads (default: onnxruntime's, one per core).
+    provider when one is installed, see :func:`fishnb.detect.model.default_providers`).
+    ``lanes``: the pairs :func:`measure_pairs` works on at once, ``threads``:
+    each network's CPU threads; either follows from the other, by default
+    one lane per core with single-thread networks on a CPU, two lanes on a
+    GPU (:func:`fishnb.lanes.plan`).
     """
 
     def __init__(self, model_path=None, conf: float | None = None, iou: float = IOU, allow_without_quality: bool = False, keypoint_model=None, providers=None,
-                 threads: int | None = None):
+                 threads: int | None = None, lanes: int | None = None):
+        from fishnb import lanes as lane_plan
         from fishnb.detect import SHIPPED_MODEL, load_detector
+        from fishnb.detect.model import default_providers
         from fishnb.detect.topdown import load_keypoint_model
 
+        providers = providers or default_providers()
+        self.lanes, threads = lane_plan.plan(providers[0] != "CPUExecutionProvider", lanes, threads)
         self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality, threads=threads)
         self.keypoint_model = load_keypoint_model(keypoint_model, providers, threads) if keypoint_model is not False else None
         self.conf, self.iou = conf, iou
-
-    def prepare(self, image_left, image_right):
-        """The pair letterboxed into the network's input (:func:`fishnb.detect.detect.prepare_batch`), to run ahead of :meth:`__call__`."""
-        from fishnb.detect.detect import prepare_batch
-
-        return prepare_batch(self.model, [image_left, image_right])
 
     @property
     def score_thresholds(self) -> tuple[float, float]:
@@ -158,14 +158,14 @@ class OnnxDetector:
 
         return score_threshold(self.conf, None), score_threshold(self.conf, self.keypoint_model)
 
-    def __call__(self, pair: str, image_left, image_right, timer: StageTimer, keypoints: bool = True, prepared=None, conf: float | None = None):
-        """Detections of both images; ``keypoints``: with the keypoint stage (when the detector has one); ``prepared``: :meth:`prepare` of the pair;
+    def __call__(self, pair: str, image_left, image_right, timer: StageTimer, keypoints: bool = True, conf: float | None = None):
+        """Detections of both images; ``keypoints``: with the keypoint stage (when the detector has one);
         ``conf``: a score threshold instead of the detector's (:attr:`score_thresholds`)."""
         from fishnb.detect import detect_arrays
 
         keypoint_model = self.keypoint_model if keypoints else None
         left, right = detect_arrays(self.model, [image_left, image_right], self.conf if conf is None else conf, self.iou, timer=timer,
-                                    keypoint_model=keypoint_model, prepared=prepared)
+                                    keypoint_model=keypoint_model)
         return left, right
 
 
@@ -200,7 +200,7 @@ def measure_provenance(config: PipelineConfig, rig) -> output.Provenance:
 
 def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None = None, config: PipelineConfig = PipelineConfig(), timer: StageTimer | None = None,
                   progress: bool = True, resume: bool = True, provenance: output.Provenance | None = None, overwrite: bool = False,
-                  prefetch: int = 2, workers: int = 1) -> pd.DataFrame:
+                  lanes: int | None = None) -> pd.DataFrame:
     """Measure every pair; with ``out`` (CSV, or ``.parquet``) the rows are written pair by pair, so an interrupted run keeps them.
 
     ``out`` is a :class:`fishnb.output.ResumableTable` claimed with
@@ -210,126 +210,68 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
     ``resume=False`` starts again (both replace only a table that fishnb
     wrote).  Returns the rows of all pairs.
 
-    The pairs go through a pipeline (:class:`_Pipeline`): ``prefetch``
-    pairs are read and letterboxed ahead of the networks, and as many
-    measured behind them, by ``workers`` threads each; ``prefetch=0`` runs
-    everything in order on this thread.  The rows are the same either way.
+    ``lanes`` pairs are read, detected and measured at once, each on a
+    thread of its own (:mod:`fishnb.lanes`; default the detector's
+    ``lanes``, else one: everything in order on this thread); the rows are
+    the same and come in the pairs' order either way.
     ``config`` takes the reprojection limit of the detector's keypoint model
     (:meth:`PipelineConfig.with_keypoint_model`).
     """
     timer = timer or StageTimer()
     config = config.with_keypoint_model(getattr(detector, "keypoint_model", None))
+    lanes = lanes or getattr(detector, "lanes", 1)
     if out is None:
-        return _measure_all(rig, pairs, detector, None, config, timer, progress, prefetch, workers)
+        return _measure_all(rig, pairs, detector, None, config, timer, progress, lanes)
     provenance = provenance or measure_provenance(config, rig)
     provenance = replace(provenance, reads=(*provenance.reads, *dict.fromkeys(path for p in pairs for path in (p.left, p.right))))
     with output.open_table(out, provenance, pair_units(pairs), overwrite=overwrite or not resume, resume=resume) as table:
-        _measure_all(rig, pairs, detector, table, config, timer, progress, prefetch, workers)
+        _measure_all(rig, pairs, detector, table, config, timer, progress, lanes)
         return table.finish()
 
 
-class _OnThisThread:
-    """An executor that runs each call at once, on the calling thread (the pipeline without overlap)."""
-
-    def submit(self, fn, *args) -> Future:
-        future = Future()
-        try:
-            future.set_result(fn(*args))
-        except Exception as err:  # raised again by result(), in order, as a thread's would be
-            future.set_exception(err)
-        return future
-
-
-def _executor(workers: int, overlap: bool):
-    return ThreadPoolExecutor(workers) if overlap else contextlib.nullcontext(_OnThisThread())
-
-
 def _measure_all(rig, pairs: list[StereoPair], detector, table: output.ResumableTable | None, config: PipelineConfig, timer: StageTimer,
-                 progress: bool, prefetch: int = 2, workers: int = 1):
-    """Measure the pairs not yet in ``table`` (appending each as it is done, see :class:`_Pipeline`); without a table, return all rows."""
+                 progress: bool, lanes: int):
+    """Measure the pairs not yet in ``table``, appending each in order as it is done; without a table, return all rows.
+
+    An error (an unreadable image, say) surfaces in the pairs' order, after
+    the rows of the pairs before it are written.
+    """
     todo = [p for p in pairs if table is None or not table.done(p.name)]
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(desc="measure", unit="pair", initial=len(pairs) - len(todo), total=len(pairs))
-    pipeline = _Pipeline(rig, detector, table, config, timer, bar)
+    measure = partial(_measure_one, rig, detector, config, timer)
+    rows = []
     try:
-        pipeline.run(todo, prefetch, workers)
+        for pair, pair_rows in zip(todo, in_order(measure, todo, lanes)):
+            if table is None:
+                rows.append(pair_rows)
+            else:
+                with timer.stage("write"):
+                    table.append(pair.name, pair_rows)
+            if bar is not None:
+                bar.update(1)
     finally:
         if bar is not None:
             bar.close()
     if table is None:
-        return pd.concat(pipeline.rows, ignore_index=True) if pipeline.rows else pd.DataFrame()
+        return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
     return None
 
 
-class _Pipeline:
-    """Pairs through three overlapping stages: read, detect, measure.
-
-    Reader threads decode the images and letterbox them (``read``,
-    ``preprocess``; OpenCV releases the GIL) up to ``prefetch`` pairs ahead;
-    the calling thread runs the networks (``detect``; onnxruntime releases
-    it); measuring threads match, triangulate and tabulate (JAX releases it)
-    up to ``prefetch`` pairs behind.  Rows are written in the pairs' order,
-    and an error (an unreadable image, say) surfaces in that order too,
-    after the rows of the pairs before it.  ``prefetch wait`` and ``measure
-    wait`` are the calling thread's time waiting for the other stages.
-    """
-
-    def __init__(self, rig, detector, table: output.ResumableTable | None, config: PipelineConfig, timer: StageTimer, bar):
-        self.rig, self.detector, self.table, self.config, self.timer, self.bar = rig, detector, table, config, timer, bar
-        self.prepare = getattr(detector, "prepare", None)  # detectors without it letterbox as they detect
-        self.rows: list[pd.DataFrame] = []  # without a table
-        self.measured: deque = deque()  # (pair name, future rows), in order
-
-    def run(self, todo: list[StereoPair], prefetch: int, workers: int) -> None:
-        depth = max(prefetch, 1)
-        with _executor(workers, prefetch > 0) as reader, _executor(workers, prefetch > 0) as measurer:
-            loading = deque(reader.submit(self.load, pair) for pair in todo[:depth])
-            try:
-                for index, pair in enumerate(todo):
-                    with self.timer.stage("prefetch wait"):
-                        images, options, gray = loading.popleft().result()
-                    if index + depth < len(todo):
-                        loading.append(reader.submit(self.load, todo[index + depth]))
-                    with self.timer.stage("detect"):
-                        detections = self.detector(pair.name, *images, self.timer, keypoints=self.config.keypoint_stage, **options)
-                    self.measured.append((pair.name, measurer.submit(self.measure, pair, detections, gray)))
-                    self.flush(depth)
-            finally:
-                self.flush(0)
-
-    def load(self, pair: StereoPair):
-        """Both images, the detector's prepared input and, for [Te], the grey images."""
-        with self.timer.stage("read"):
-            images = pair.read_images(self.rig)
-        options = {}
-        if self.prepare is not None:
-            with self.timer.stage("preprocess"):
-                options["prepared"] = self.prepare(*images)
-        gray = (None, None)
-        if self.config.template_refinement:
-            with self.timer.stage("refine"):
-                gray = (to_gray(images[0]), to_gray(images[1]))
-        return images, options, gray
-
-    def measure(self, pair: StereoPair, detections, gray) -> pd.DataFrame:
-        rows = measure_pair(self.rig, *detections, *gray, config=self.config, timer=self.timer, pair=pair.name)
-        for position, column in enumerate(("session", "clip", "frame", "time_s"), start=1):
-            rows.insert(position, column, getattr(pair, column))
-        return rows
-
-    def flush(self, limit: int) -> None:
-        """Write the measured pairs in order: those done, and while more than ``limit`` wait, the first (waiting for it)."""
-        while self.measured and (len(self.measured) > limit or self.measured[0][1].done()):
-            name, future = self.measured.popleft()
-            with self.timer.stage("measure wait"):
-                rows = future.result()
-            if self.table is None:
-                self.rows.append(rows)
-            else:
-                with self.timer.stage("write"):
-                    self.table.append(name, rows)
-            if self.bar is not None:
-                self.bar.update(1)
+def _measure_one(rig, detector, config: PipelineConfig, timer: StageTimer, pair: StereoPair) -> pd.DataFrame:
+    """One pair read, detected and measured: its rows."""
+    with timer.stage("read"):
+        images = pair.read_images(rig)
+    gray = (None, None)
+    if config.template_refinement:
+        with timer.stage("refine"):
+            gray = (to_gray(images[0]), to_gray(images[1]))
+    with timer.stage("detect"):
+        detections = detector(pair.name, *images, timer, keypoints=config.keypoint_stage)
+    rows = measure_pair(rig, *detections, *gray, config=config, timer=timer, pair=pair.name)
+    for position, column in enumerate(("session", "clip", "frame", "time_s"), start=1):
+        rows.insert(position, column, getattr(pair, column))
+    return rows

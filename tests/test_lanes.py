@@ -1,0 +1,117 @@
+"""``measure_pairs`` and ``detect_dataset`` in lanes (several pairs at once, :mod:`fishnb.lanes`) give the rows of the run in order."""
+
+import os
+import shutil
+import threading
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fishnb.detect.oracle import OracleDetector
+from fishnb.errors import FishnbInputError
+from fishnb.evaluate import detect_dataset, read_truth
+from fishnb.lanes import in_order, plan
+from fishnb.formats.rig_file import load_rig
+from fishnb.resources import SAMPLE
+from fishnb.stereo.config import PipelineConfig
+from fishnb.stereo.run import OnnxDetector, find_pairs, measure_pairs
+from fishnb.timing import StageTimer
+
+
+@pytest.fixture(scope="module")
+def onnx_detector():
+    return OnnxDetector(lanes=3)  # single-thread networks on two cores, three pairs at once
+
+
+@pytest.mark.parametrize("folder", ["noBG", "wBG"])
+def test_lanes_give_the_rows_of_the_run_in_order_on_the_sample(onnx_detector, folder):
+    rig, pairs = load_rig(SAMPLE / folder / "rig.json"), find_pairs(SAMPLE / folder)
+    one_by_one = measure_pairs(rig, pairs, onnx_detector, progress=False, lanes=1)
+    timer = StageTimer()
+    in_lanes = measure_pairs(rig, pairs, onnx_detector, timer=timer, progress=False)
+    assert len(one_by_one) > 0 and one_by_one["length_mm"].notna().any()
+    pd.testing.assert_frame_equal(in_lanes, one_by_one, check_exact=True)
+    assert {"read", "preprocess", "network", "keypoints network", "match", "uncertainty"} <= set(timer.seconds)
+
+
+def test_detect_dataset_in_lanes_gives_the_detections_in_order(onnx_detector):
+    folder = SAMPLE / "noBG"
+    first, second = detect_dataset(folder, onnx_detector, progress=False, lanes=1), detect_dataset(folder, onnx_detector, progress=False)
+    assert [p.name for p in second.pairs] == [p.name for p in find_pairs(folder)] == [p.name for p in first.pairs]
+    for a, b in zip(first.pairs, second.pairs):
+        np.testing.assert_array_equal(b.left_kp.keypoints_px, a.left_kp.keypoints_px)
+        np.testing.assert_array_equal(b.right.boxes_px, a.right.boxes_px)
+    assert OnnxDetector(lanes=1).lanes == 1 and onnx_detector.lanes == 3
+
+
+def test_lanes_with_template_refinement_match_the_run_in_order():
+    folder = SAMPLE / "sessions"
+    rig, pairs = load_rig(folder / "rig.json"), find_pairs(folder)[:3]
+    detector = OracleDetector(read_truth(folder / "truth.csv"), 1.5)
+    config = PipelineConfig().with_components("Qu,Te,Di")
+    one_by_one = measure_pairs(rig, pairs, detector, config=config, progress=False)
+    in_lanes = measure_pairs(rig, pairs, detector, config=config, progress=False, lanes=3)
+    assert one_by_one["n_refined"].sum() > 0
+    pd.testing.assert_frame_equal(in_lanes, one_by_one, check_exact=True)
+
+
+def test_in_order_yields_in_order_and_stops_at_an_error():
+    def slow_first(item):
+        time.sleep(0.05 if item == 0 else 0.0)
+        if item == 5:
+            raise ValueError("five")
+        return item
+
+    results = []
+    with pytest.raises(ValueError, match="five"):
+        for value in in_order(slow_first, range(100), lanes=2):
+            results.append(value)
+    assert results == [0, 1, 2, 3, 4]
+    assert list(in_order(str, range(7), lanes=3)) == [str(i) for i in range(7)]
+
+
+def test_the_lane_plan_shares_the_cores():
+    lanes, threads = plan(gpu=False)
+    assert 1 <= lanes <= 4 and lanes * threads <= max(lanes, os.cpu_count())
+    assert plan(gpu=False, lanes=1)[1] >= 1 and plan(gpu=False, threads=1)[0] >= 1
+    assert plan(gpu=True) == (2, None) and plan(gpu=True, lanes=3, threads=4) == (3, 4)
+
+
+@pytest.mark.parametrize("lanes", [1, 2])
+def test_an_unreadable_pair_stops_the_run_after_the_pairs_before_it_are_written(tmp_path, lanes):
+    source = SAMPLE / "sessions"
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+        for path in sorted((source / "images" / side).glob("*"))[:4]:
+            shutil.copy(path, tmp_path / side / path.name)
+    broken = sorted((tmp_path / "right").glob("*"))[2]
+    broken.write_bytes(b"not an image")
+    rig, pairs = load_rig(source / "rig.json"), find_pairs(tmp_path)
+    oracle = OracleDetector(read_truth(source / "truth.csv"), 1.0)
+    calls = []
+    counting = lambda name, *images, **options: calls.append(name) or oracle(name, *images, **options)
+    out = tmp_path / "rows.csv"
+    with pytest.raises(FishnbInputError, match=broken.name):
+        measure_pairs(rig, pairs, counting, out, progress=False, lanes=lanes)
+    assert set(calls) >= {p.name for p in pairs[:2]} and pairs[2].name not in calls  # the fourth may have run in another lane
+    shutil.copy(source / "images" / "right" / broken.name, broken)
+    calls.clear()
+    measure_pairs(rig, pairs, counting, out, progress=False, lanes=lanes)
+    assert calls == [p.name for p in pairs[2:]]  # the first two were written before the error
+
+
+def test_the_stage_timer_adds_up_across_threads():
+    timer = StageTimer()
+
+    def work():
+        for _ in range(2000):
+            timer.add("stage", 0.5)
+
+    threads = [threading.Thread(target=work) for _ in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert timer.calls["stage"] == 8000 and timer.seconds["stage"] == 4000.0
