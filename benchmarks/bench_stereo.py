@@ -2,6 +2,7 @@
 (in lanes, against the same pairs one at a time on all cores), the share of a pair's time spent outside the two networks, and
 the share that the standard errors of the lengths take."""
 
+import copy
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -13,6 +14,7 @@ from fishnb.calibration.covariance import PARAMETER_NAMES
 from fishnb.detect.oracle import OracleDetector
 from fishnb.evaluate import read_truth
 from fishnb.formats.rig_file import load_rig
+from fishnb.lanes import in_order
 from fishnb.stereo.config import PipelineConfig
 from fishnb.stereo.matching import match
 from fishnb.stereo.pipeline import keypoint_curves
@@ -65,6 +67,43 @@ def calibrated(rig):
     return rig.with_extra(calibration={"uncertainty": {"names": list(PARAMETER_NAMES), "covariance": np.diag(CALIBRATION_SD**2).tolist()}})
 
 
+class _Recorded:
+    """An onnxruntime session that keeps every call's inputs (``calls``), to run the networks again alone."""
+
+    def __init__(self, session, calls: list):
+        self.session, self.calls = session, calls
+
+    def run(self, names, feeds):
+        self.calls.append((self.session, feeds))
+        return self.session.run(names, feeds)
+
+    def __getattr__(self, name):
+        return getattr(self.session, name)
+
+
+def networks_alone(detector: OnnxDetector, rig, pairs, config: PipelineConfig) -> float:
+    """Seconds the two networks alone take for ``pairs`` in the detector's lanes: their calls of a pipeline run, recorded, run again.
+
+    Each pair's calls (the same inputs, the same sessions) run on a lane of
+    their own with nothing beside them: what the pairs would cost if
+    decoding, crops, matching and tables took no time.
+    """
+    calls: list = []
+    recording = copy.copy(detector)
+    recording.model = replace(detector.model, session=_Recorded(detector.model.session, calls))
+    if detector.keypoint_model is not None:
+        recording.keypoint_model = replace(detector.keypoint_model, session=_Recorded(detector.keypoint_model.session, calls))
+    per_pair = []
+    for pair in pairs:
+        measure_pairs(rig, [pair], recording, config=config, progress=False, lanes=1)
+        per_pair.append(calls.copy())
+        calls.clear()
+    begin = time.perf_counter()
+    for _ in in_order(lambda pair_calls: [session.run(None, feeds) for session, feeds in pair_calls], per_pair, detector.lanes):
+        pass
+    return time.perf_counter() - begin
+
+
 def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = True, quick: bool = False) -> dict:
     """Pairs per second with the shipped models in lanes (the default, :mod:`fishnb.lanes`) and one pair at a time, with a calibrated rig.
 
@@ -75,19 +114,22 @@ def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = 
     padded shape: compilation excluded), each folder runs first one pair at
     a time, then in lanes, so that a busy moment of a shared machine hits
     both alike (and each run ends with one lane alone on its last pair, as
-    a run of ``fishnb measure`` does).  One at a time nothing runs beside the
-    networks, so their time there is what the two networks alone cost on
-    all cores (the detector's and, with [Kp], the keypoint stage's
-    onnxruntime calls); the non-network share is one minus that over the
-    wall time, i.e. what a pair costs beyond its networks.  The split per
-    stage is that of the baseline (in lanes the stages overlap).  The
-    uncertainty share is the ``uncertainty`` stage (standard errors of every
-    length and 3D keypoint) over the baseline's time.
+    a run of ``fishnb measure`` does).
+
+    The non-network share is what a pair costs beyond its two networks
+    (the detector's and, with [Kp], the keypoint stage's onnxruntime calls),
+    each way against the networks alone arranged the same way: in lanes,
+    one minus the time of the same network calls run again alone in the
+    same lanes (:func:`networks_alone`) over the wall time; one pair at a
+    time (``sequential``), one minus the networks' own stages over the wall
+    time.  The split per stage is that of the baseline (in lanes the stages
+    overlap).  The uncertainty share is the ``uncertainty`` stage (standard
+    errors of every length and 3D keypoint) over the baseline's time.
     """
     kp = None if keypoint_stage else False
     detectors = {"sequential": OnnxDetector(keypoint_model=kp, lanes=1), "lanes": OnnxDetector(keypoint_model=kp)}
     config = replace(PipelineConfig().with_components(components), keypoint_stage=keypoint_stage)
-    timers, wall, n_pairs = {mode: StageTimer() for mode in detectors}, dict.fromkeys(detectors, 0.0), 0
+    timers, wall, n_pairs, alone = {mode: StageTimer() for mode in detectors}, dict.fromkeys(detectors, 0.0), 0, 0.0
     for folder in folders:
         rig = calibrated(load_rig(folder / "rig.json"))
         pairs = find_pairs(folder)[: 4 if quick else None]
@@ -97,24 +139,26 @@ def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = 
             begin = time.perf_counter()
             measure_pairs(rig, pairs, detector, config=config, timer=timers[mode], progress=False)
             wall[mode] += time.perf_counter() - begin
+        alone += networks_alone(detectors["lanes"], rig, pairs, config)
         n_pairs += len(pairs)
-    in_order = timers["sequential"]
-    network = sum(in_order.seconds.get(stage, 0.0) for stage in NETWORK_STAGES)
+    one_by_one = timers["sequential"]
+    network = sum(one_by_one.seconds.get(stage, 0.0) for stage in NETWORK_STAGES)
     key = config.components.replace(",", "_")
     results = {
         f"pipeline_{key}_pairs_per_s": n_pairs / wall["lanes"],
         f"pipeline_{key}_sequential_pairs_per_s": n_pairs / wall["sequential"],
         f"pipeline_{key}_lanes": detectors["lanes"].lanes,
-        f"pipeline_{key}_non_network_share": 1.0 - network / wall["lanes"],
+        f"pipeline_{key}_non_network_share": 1.0 - alone / wall["lanes"],
+        f"pipeline_{key}_networks_alone_in_lanes_s_per_pair": alone / n_pairs,
         f"pipeline_{key}_sequential_non_network_share": 1.0 - network / wall["sequential"],
-        f"pipeline_{key}_uncertainty_share": in_order.seconds.get("uncertainty", 0.0) / wall["sequential"],
+        f"pipeline_{key}_uncertainty_share": one_by_one.seconds.get("uncertainty", 0.0) / wall["sequential"],
         f"pipeline_{key}_networks_s_per_pair": network / n_pairs,
     }
-    results.update({f"pipeline_{key}_{name.replace(' ', '_')}_s_per_pair": s / n_pairs for name, s in in_order.seconds.items() if name != "keypoints fish"})
-    if keypoint_stage and in_order.calls.get("keypoints network"):
-        fish = in_order.calls.get("keypoints fish", 0)
+    results.update({f"pipeline_{key}_{name.replace(' ', '_')}_s_per_pair": s / n_pairs for name, s in one_by_one.seconds.items() if name != "keypoints fish"})
+    if keypoint_stage and one_by_one.calls.get("keypoints network"):
+        fish = one_by_one.calls.get("keypoints fish", 0)
         results[f"pipeline_{key}_keypoints_fish_per_pair"] = fish / n_pairs
-        results[f"pipeline_{key}_keypoints_ms_per_fish"] = 1e3 * (in_order.seconds["keypoints crop"] + in_order.seconds["keypoints network"]) / max(fish, 1)
+        results[f"pipeline_{key}_keypoints_ms_per_fish"] = 1e3 * (one_by_one.seconds["keypoints crop"] + one_by_one.seconds["keypoints network"]) / max(fish, 1)
     return results
 
 

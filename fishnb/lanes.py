@@ -1,10 +1,9 @@
 """Several pairs at once, results in order: the lanes of ``measure`` and ``ablate``.
 
 One onnxruntime session on all cores keeps them only partly busy: its
-threads wait for each other at every operator, and the work a pair needs
-beside its networks (decoding, crops, matching) runs while they wait for
-it.  On this project's two cores the detector takes 116 ms a pair that
-way, 94 ms as two single-thread runs side by side.  So a CPU runs pairs in
+threads wait for each other at every operator.  On this project's two
+cores the detector takes 116 ms a pair that way, 94 ms as two
+single-thread runs side by side.  So a CPU runs pairs in
 *lanes*: each lane takes a whole pair (read, networks, measure) on a thread
 of its own, with sessions of ``cores // lanes`` threads, and the results
 come back in the pairs' order.  On a GPU two lanes let one pair decode and

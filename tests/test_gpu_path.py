@@ -22,6 +22,9 @@ class FakeSession:
     def get_providers(self):
         return list(self.providers)
 
+    def get_session_options(self):
+        return type("Options", (), {"intra_op_num_threads": 0})()  # onnxruntime's default: all cores
+
     def get_outputs(self):
         return [type("Output", (), {"name": name})() for name in self.output_names]
 

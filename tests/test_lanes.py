@@ -72,6 +72,20 @@ def test_in_order_yields_in_order_and_stops_at_an_error():
     assert list(in_order(str, range(7), lanes=3)) == [str(i) for i in range(7)]
 
 
+def test_networks_on_one_thread_run_in_chunks_with_the_outputs_of_one_call():
+    from fishnb.detect.model import open_session, run_in_chunks, run_session, single_threaded
+    from fishnb.detect import SHIPPED_KEYPOINT_MODEL
+
+    session = open_session(SHIPPED_KEYPOINT_MODEL, ["CPUExecutionProvider"], threads=1)
+    assert single_threaded(session) and not single_threaded(open_session(SHIPPED_KEYPOINT_MODEL, ["CPUExecutionProvider"]))
+    crops = np.random.default_rng(0).random((37, 3, 80, 192), dtype=np.float32)
+    name = session.get_inputs()[0].name
+    whole, chunked = run_session(session, {name: crops}), run_in_chunks(session, name, crops, 16)
+    assert [a.shape for a in chunked] == [a.shape for a in whole]
+    for a, b in zip(chunked, whole):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
 def test_the_lane_plan_shares_the_cores():
     lanes, threads = plan(gpu=False)
     assert 1 <= lanes <= 4 and lanes * threads <= max(lanes, os.cpu_count())
@@ -99,7 +113,7 @@ def test_an_unreadable_pair_stops_the_run_after_the_pairs_before_it_are_written(
     shutil.copy(source / "images" / "right" / broken.name, broken)
     calls.clear()
     measure_pairs(rig, pairs, counting, out, progress=False, lanes=lanes)
-    assert calls == [p.name for p in pairs[2:]]  # the first two were written before the error
+    assert sorted(calls) == [p.name for p in pairs[2:]]  # the first two were written before the error (in lanes the rest in any order)
 
 
 def test_the_stage_timer_adds_up_across_threads():

@@ -119,6 +119,9 @@ class _Session:
     def get_providers(self):
         return ["CPUExecutionProvider"]
 
+    def get_session_options(self):
+        return type("Options", (), {"intra_op_num_threads": 1})()  # one thread: the crops go in chunks
+
     def run(self, _, feeds):
         n = len(next(iter(feeds.values())))
         return [np.repeat(self.points[None], n, 0).astype(np.float32), np.zeros((n, len(KEYPOINTS), 2), np.float32),

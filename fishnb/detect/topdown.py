@@ -32,7 +32,7 @@ import onnxruntime as ort
 
 from fishnb.detect.decode import CONF, Detections, box_iou
 from fishnb.detect.letterbox import PAD_VALUE, to_blob
-from fishnb.detect.model import on_gpu, open_session, run_session
+from fishnb.detect.model import on_gpu, open_session, run_in_chunks, single_threaded
 from fishnb.errors import FishnbInputError
 from fishnb.keypoints import CAUDAL, KEYPOINTS, MOUTH, QUALITY_CLASSES
 from fishnb.resources import MODELS
@@ -254,17 +254,20 @@ class KeypointOutput(NamedTuple):
 
 
 GPU_BATCH_STEP = 16  # on a GPU the crops are padded to a multiple of this: few input shapes, few cuDNN algorithm searches
+ONE_THREAD_CHUNK = 16  # crops per call on one CPU thread (fishnb.detect.model.run_in_chunks)
 
 
 def run_keypoint_model(model: KeypointModel, blob: np.ndarray) -> KeypointOutput:
-    """The network's outputs for a ``(n, 3, H, W)`` blob of crops (one call; on a GPU, padded to :data:`GPU_BATCH_STEP`)."""
+    """The network's outputs for a ``(n, 3, H, W)`` blob of crops (one call; on a GPU, padded to :data:`GPU_BATCH_STEP`;
+    on one CPU thread, :data:`ONE_THREAD_CHUNK` at a time)."""
     n = len(blob)
     if not n:
         k = len(KEYPOINTS)
         return KeypointOutput(np.zeros((0, k, 2)), np.zeros((0, k, 2)), np.zeros((0, k)), np.zeros((0, len(QUALITY_CLASSES))))
     if on_gpu(model.session) and n % GPU_BATCH_STEP:
         blob = np.concatenate([blob, np.zeros((GPU_BATCH_STEP - n % GPU_BATCH_STEP, *blob.shape[1:]), blob.dtype)])
-    return KeypointOutput(*(a[:n].astype(np.float64) for a in run_session(model.session, {model.input_name: blob})))
+    chunk = ONE_THREAD_CHUNK if single_threaded(model.session) else len(blob)
+    return KeypointOutput(*(a[:n].astype(np.float64) for a in run_in_chunks(model.session, model.input_name, blob, chunk)))
 
 
 def _outline_points(keypoints_px: np.ndarray, box_margins: dict) -> np.ndarray:
