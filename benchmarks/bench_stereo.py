@@ -127,7 +127,8 @@ def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = 
     errors of every length and 3D keypoint) over the baseline's time.
     """
     kp = None if keypoint_stage else False
-    detectors = {"sequential": OnnxDetector(keypoint_model=kp, lanes=1), "lanes": OnnxDetector(keypoint_model=kp)}
+    cpu = ["CPUExecutionProvider"]  # the networks' calls are recorded as run() calls: the CPU's (benchmarks/gpu.py times a GPU)
+    detectors = {"sequential": OnnxDetector(keypoint_model=kp, lanes=1, providers=cpu), "lanes": OnnxDetector(keypoint_model=kp, providers=cpu)}
     config = replace(PipelineConfig().with_components(components), keypoint_stage=keypoint_stage)
     timers, wall, n_pairs, alone = {mode: StageTimer() for mode in detectors}, dict.fromkeys(detectors, 0.0), 0, 0.0
     for folder in folders:

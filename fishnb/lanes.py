@@ -17,6 +17,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 MAX_LANES = 4  # beyond this, more threads per network pay better than more pairs in memory
 GPU_LANES = 2
+CPU = "CPUExecutionProvider"
+CONCURRENT_PROVIDERS = ("CUDAExecutionProvider", "ROCMExecutionProvider")  # accelerators whose sessions take runs from several threads
 
 
 def cores() -> int:
@@ -27,19 +29,21 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
-def plan(gpu: bool, lanes: int | None = None, threads: int | None = None) -> tuple[int, int | None]:
-    """``(lanes, threads per network session)``, each taken from the other where only one is given.
+def plan(provider: str = CPU, lanes: int | None = None, threads: int | None = None) -> tuple[int, int | None]:
+    """``(lanes, threads per network session)`` for onnxruntime's execution ``provider``, each taken from the other where only one is given.
 
     On a CPU by default one lane per core up to :data:`MAX_LANES`, the cores
-    shared out among them; on a GPU :data:`GPU_LANES` and onnxruntime's
-    threads (``None``) for what runs on the CPU.
+    shared out among them (rounded: 6 cores give 4 lanes of 2 threads); on
+    CUDA or ROCm :data:`GPU_LANES`, on other accelerators (DirectML runs one
+    call at a time per session) one, with onnxruntime's threads (``None``)
+    for what runs on the CPU.
     """
-    if gpu:
-        return lanes or GPU_LANES, threads
+    if provider != CPU:
+        return lanes or (GPU_LANES if provider in CONCURRENT_PROVIDERS else 1), threads
     available = cores()
     if lanes is None:
         lanes = max(1, min(MAX_LANES, available // threads)) if threads else min(available, MAX_LANES)
-    return lanes, threads or max(1, available // lanes)
+    return lanes, threads or max(1, round(available / lanes))
 
 
 def in_order(function: Callable, items: Iterable, lanes: int) -> Iterator:

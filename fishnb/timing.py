@@ -11,8 +11,8 @@ class StageTimer:
 
     Use ``with timer.stage("detect"): ...``; stages may repeat (the time adds
     up) and nest (each level is timed on its own).  Threads may share a
-    timer (the pipelined ``measure`` times its reader and measuring threads
-    in one): a stage's seconds are then the sum over the threads that ran it.
+    timer (``measure`` times all its lanes in one, :mod:`fishnb.lanes`): a
+    stage's seconds are then the sum over the threads that ran it.
     """
 
     def __init__(self):

@@ -1,6 +1,5 @@
 """``measure_pairs`` and ``detect_dataset`` in lanes (several pairs at once, :mod:`fishnb.lanes`) give the rows of the run in order."""
 
-import os
 import shutil
 import threading
 import time
@@ -12,6 +11,7 @@ import pytest
 from fishnb.detect.oracle import OracleDetector
 from fishnb.errors import FishnbInputError
 from fishnb.evaluate import detect_dataset, read_truth
+from fishnb import lanes as lanes_module
 from fishnb.lanes import in_order, plan
 from fishnb.formats.rig_file import load_rig
 from fishnb.resources import SAMPLE
@@ -36,6 +36,17 @@ def test_lanes_give_the_rows_of_the_run_in_order_on_the_sample(onnx_detector, fo
     assert {"read", "preprocess", "network", "keypoints network", "match", "uncertainty"} <= set(timer.seconds)
 
 
+def test_lanes_of_single_thread_networks_give_the_rows_of_networks_on_all_cores():
+    """``--lanes 1`` (one pair at a time, the networks on all cores, whole batches) and the default (single-thread
+    networks in small batches) measure the same fish: the lane count is not a setting of a table."""
+    folder = SAMPLE / "wBG"
+    rig, pairs = load_rig(folder / "rig.json"), find_pairs(folder)
+    one_by_one = measure_pairs(rig, pairs, OnnxDetector(lanes=1), progress=False)
+    in_lanes = measure_pairs(rig, pairs, OnnxDetector(lanes=2, threads=1), progress=False)
+    assert one_by_one["length_mm"].notna().sum() >= 3
+    pd.testing.assert_frame_equal(in_lanes, one_by_one, check_exact=False, rtol=1e-6, atol=1e-6)  # float sums of other thread counts
+
+
 def test_detect_dataset_in_lanes_gives_the_detections_in_order(onnx_detector):
     folder = SAMPLE / "noBG"
     first, second = detect_dataset(folder, onnx_detector, progress=False, lanes=1), detect_dataset(folder, onnx_detector, progress=False)
@@ -58,17 +69,26 @@ def test_lanes_with_template_refinement_match_the_run_in_order():
 
 
 def test_in_order_yields_in_order_and_stops_at_an_error():
+    started, ahead = [], []
+
     def slow_first(item):
-        time.sleep(0.05 if item == 0 else 0.0)
+        started.append(item)
+        time.sleep(0.05 if item == 0 else 0.001)
         if item == 5:
             raise ValueError("five")
         return item
 
+    def items():
+        for item in range(100):
+            ahead.append(item - len(results))  # items handed out beyond those yielded
+            yield item
+
     results = []
     with pytest.raises(ValueError, match="five"):
-        for value in in_order(slow_first, range(100), lanes=2):
+        for value in in_order(slow_first, items(), lanes=2):
             results.append(value)
     assert results == [0, 1, 2, 3, 4]
+    assert max(ahead) <= 2 * 2 and max(started) <= 5 + 2 * 2  # bounded ahead; after the error nothing new starts
     assert list(in_order(str, range(7), lanes=3)) == [str(i) for i in range(7)]
 
 
@@ -86,11 +106,13 @@ def test_networks_on_one_thread_run_in_chunks_with_the_outputs_of_one_call():
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 
-def test_the_lane_plan_shares_the_cores():
-    lanes, threads = plan(gpu=False)
-    assert 1 <= lanes <= 4 and lanes * threads <= max(lanes, os.cpu_count())
-    assert plan(gpu=False, lanes=1)[1] >= 1 and plan(gpu=False, threads=1)[0] >= 1
-    assert plan(gpu=True) == (2, None) and plan(gpu=True, lanes=3, threads=4) == (3, 4)
+def test_the_lane_plan_shares_the_cores(monkeypatch):
+    for count, expected in ((1, (1, 1)), (2, (2, 1)), (4, (4, 1)), (6, (4, 2)), (16, (4, 4))):
+        monkeypatch.setattr(lanes_module, "cores", lambda count=count: count)
+        assert plan() == expected
+        assert plan(lanes=1) == (1, count) and plan(threads=count) == (1, count) and plan(threads=1) == (min(count, 4), 1)
+    assert plan("CUDAExecutionProvider") == (2, None) and plan("CUDAExecutionProvider", lanes=3, threads=4) == (3, 4)
+    assert plan("DmlExecutionProvider") == (1, None)
 
 
 @pytest.mark.parametrize("lanes", [1, 2])

@@ -160,18 +160,18 @@ def test_a_measure_interrupted_in_lanes_resumes_byte_for_byte(datasets, tmp_path
     """Interrupted while two pairs run at once: what was written is the rows of whole pairs in order, and the resumed table is the whole one."""
     whole, resumed = tmp_path / "whole.csv", tmp_path / "resumed.csv"
     assert _measure(datasets / "a", whole) == 0
-    calls, measure_pair = [], OracleDetector.__call__
+    calls, detect = [], OracleDetector.__call__
 
     def terminated_at_the_third_pair(self, pair, *args, **kwargs):
         calls.append(pair)
         if len(calls) == 3:
             signal.raise_signal(signal.SIGTERM)
-        return measure_pair(self, pair, *args, **kwargs)
+        return detect(self, pair, *args, **kwargs)
 
     monkeypatch.setattr(OracleDetector, "__call__", terminated_at_the_third_pair)
     assert _measure(datasets / "a", resumed, "--lanes", "2") == 130
-    assert not resumed.exists() or whole.read_bytes().startswith(resumed.read_bytes())
-    monkeypatch.setattr(OracleDetector, "__call__", measure_pair)
+    assert not resumed.exists() or whole.read_bytes().startswith(resumed.read_bytes())  # whole pairs' rows, in order, or none
+    monkeypatch.setattr(OracleDetector, "__call__", detect)
     assert _measure(datasets / "a", resumed, "--lanes", "2") == 0
     assert resumed.read_bytes() == whole.read_bytes()
 

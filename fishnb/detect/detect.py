@@ -60,13 +60,14 @@ def detect_arrays(
     timer: StageTimer | None = None,
     keypoint_model: KeypointModel | None = None,
 ) -> list[Detections]:
-    """Detections of a batch of BGR images, run through the network in one call.
+    """Detections of a batch of BGR images, run through the network together (in one call, except on one CPU thread:
+    :func:`fishnb.detect.model.run_network`).
 
     ``rect``: when the model takes any input size and the images share one,
     letterbox to the smallest stride multiple instead of the full square
     (same scale, fewer pixels; ultralytics' predictor does the same).
     ``keypoint_model``: the keypoint stage [Kp] finds every detection's
-    keypoints again in full-resolution crops (all crops of the batch in one call).
+    keypoints again in full-resolution crops (all crops of the batch together).
     ``conf``: the score threshold (default: :func:`fishnb.detect.topdown.score_threshold`,
     0.25 for the detector alone, 0.15 with the keypoint stage).
     """

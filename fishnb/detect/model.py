@@ -134,7 +134,7 @@ def open_session(path: Path, providers: list[str] | None = None, threads: int | 
     if threads:
         options.intra_op_num_threads = threads
     # Idle threads sleep instead of spinning between operators: the same speed alone, and the CPU they would burn
-    # goes to the threads that read, letterbox and measure the other pairs meanwhile (fishnb.stereo.run).
+    # goes to the other lanes' pairs meanwhile (fishnb.lanes).
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), options, providers=providers or default_providers())

@@ -258,8 +258,8 @@ ONE_THREAD_CHUNK = 16  # crops per call on one CPU thread (fishnb.detect.model.r
 
 
 def run_keypoint_model(model: KeypointModel, blob: np.ndarray) -> KeypointOutput:
-    """The network's outputs for a ``(n, 3, H, W)`` blob of crops (one call; on a GPU, padded to :data:`GPU_BATCH_STEP`;
-    on one CPU thread, :data:`ONE_THREAD_CHUNK` at a time)."""
+    """The network's outputs for a ``(n, 3, H, W)`` blob of crops: one call (on a GPU padded to :data:`GPU_BATCH_STEP`),
+    or on one CPU thread :data:`ONE_THREAD_CHUNK` crops a call."""
     n = len(blob)
     if not n:
         k = len(KEYPOINTS)

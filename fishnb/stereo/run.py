@@ -134,20 +134,25 @@ class OnnxDetector:
     provider when one is installed, see :func:`fishnb.detect.model.default_providers`).
     ``lanes``: the pairs :func:`measure_pairs` works on at once, ``threads``:
     each network's CPU threads; either follows from the other, by default
-    one lane per core with single-thread networks on a CPU, two lanes on a
-    GPU (:func:`fishnb.lanes.plan`).
+    one lane per core (up to 4) with the cores shared out on a CPU (on two
+    cores single-thread networks: a lone pair then runs on one core), two
+    lanes on a CUDA GPU (:func:`fishnb.lanes.plan`).
     """
 
     def __init__(self, model_path=None, conf: float | None = None, iou: float = IOU, allow_without_quality: bool = False, keypoint_model=None, providers=None,
                  threads: int | None = None, lanes: int | None = None):
         from fishnb import lanes as lane_plan
         from fishnb.detect import SHIPPED_MODEL, load_detector
-        from fishnb.detect.model import default_providers
+        from fishnb.detect.model import default_providers, on_gpu
         from fishnb.detect.topdown import load_keypoint_model
 
         providers = providers or default_providers()
-        self.lanes, threads = lane_plan.plan(providers[0] != "CPUExecutionProvider", lanes, threads)
-        self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality, threads=threads)
+        self.lanes, session_threads = lane_plan.plan(providers[0], lanes, threads)
+        self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality, threads=session_threads)
+        if providers[0] != lane_plan.CPU and not on_gpu(self.model.session):  # the accelerator did not start: lanes of the CPU
+            self.lanes, session_threads = lane_plan.plan(lane_plan.CPU, lanes, threads)
+            self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality, threads=session_threads)
+        threads = session_threads
         self.keypoint_model = load_keypoint_model(keypoint_model, providers, threads) if keypoint_model is not False else None
         self.conf, self.iou = conf, iou
 
@@ -210,10 +215,10 @@ def measure_pairs(rig, pairs: list[StereoPair], detector, out: str | Path | None
     ``resume=False`` starts again (both replace only a table that fishnb
     wrote).  Returns the rows of all pairs.
 
-    ``lanes`` pairs are read, detected and measured at once, each on a
-    thread of its own (:mod:`fishnb.lanes`; default the detector's
-    ``lanes``, else one: everything in order on this thread); the rows are
-    the same and come in the pairs' order either way.
+    ``lanes`` pairs are detected and measured at once, each on a thread of
+    its own (:mod:`fishnb.lanes`; default the detector's ``lanes``, else
+    one: everything in order on this thread), their images read ahead on
+    this thread in order; the rows come in the pairs' order either way.
     ``config`` takes the reprojection limit of the detector's keypoint model
     (:meth:`PipelineConfig.with_keypoint_model`).
     """
@@ -245,7 +250,7 @@ def _measure_all(rig, pairs: list[StereoPair], detector, table: output.Resumable
     measure = partial(_measure_one, rig, detector, config, timer)
     rows = []
     try:
-        for pair, pair_rows in zip(todo, in_order(measure, todo, lanes)):
+        for pair, pair_rows in zip(todo, in_order(measure, _read_in_order(rig, todo, timer), lanes)):
             if table is None:
                 rows.append(pair_rows)
             else:
@@ -261,10 +266,22 @@ def _measure_all(rig, pairs: list[StereoPair], detector, table: output.Resumable
     return None
 
 
-def _measure_one(rig, detector, config: PipelineConfig, timer: StageTimer, pair: StereoPair) -> pd.DataFrame:
-    """One pair read, detected and measured: its rows."""
-    with timer.stage("read"):
-        images = pair.read_images(rig)
+def _read_in_order(rig, pairs: list[StereoPair], timer: StageTimer):
+    """Each pair with its images, read on this thread in the pairs' order (a video's frames forwards, never a seek back), or the error reading gave."""
+    for pair in pairs:
+        try:
+            with timer.stage("read"):
+                images = pair.read_images(rig)
+        except Exception as err:  # raised again in the pair's lane, so that it surfaces in order
+            images = err
+        yield pair, images
+
+
+def _measure_one(rig, detector, config: PipelineConfig, timer: StageTimer, pair_images) -> pd.DataFrame:
+    """One pair detected and measured from its images (:func:`_read_in_order`): its rows."""
+    pair, images = pair_images
+    if isinstance(images, Exception):
+        raise images
     gray = (None, None)
     if config.template_refinement:
         with timer.stage("refine"):

@@ -103,8 +103,9 @@ _LAST_RIG: list = []  # [(rig, its calibration inputs)]: a run measures every pa
 def _calibration_of(rig):
     """``(model, θ, Σ_θ)`` of a rig with a calibration covariance, None without one; kept for the last rig seen
     (rigs are immutable), as ``θ`` takes eager JAX calls (rotation vectors) that cost more than a pair's propagation."""
-    if _LAST_RIG and _LAST_RIG[0][0] is rig:
-        return _LAST_RIG[0][1]
+    last = _LAST_RIG[:1]  # one read: lanes (fishnb.lanes) call this from several threads
+    if last and last[0][0] is rig:
+        return last[0][1]
     cov_theta = rig_covariance(rig)
     calibration = None if cov_theta is None else (rig_model(rig), jnp.asarray(rig_parameters(rig)), jnp.asarray(cov_theta))
     _LAST_RIG[:] = [(rig, calibration)]
