@@ -152,8 +152,7 @@ class OnnxDetector:
         if providers[0] != lane_plan.CPU and not on_gpu(self.model.session):  # the accelerator did not start: lanes of the CPU
             self.lanes, session_threads = lane_plan.plan(lane_plan.CPU, lanes, threads)
             self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality, threads=session_threads)
-        threads = session_threads
-        self.keypoint_model = load_keypoint_model(keypoint_model, providers, threads) if keypoint_model is not False else None
+        self.keypoint_model = load_keypoint_model(keypoint_model, providers, session_threads) if keypoint_model is not False else None
         self.conf, self.iou = conf, iou
 
     @property
