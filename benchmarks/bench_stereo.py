@@ -134,13 +134,12 @@ def pipeline_speed(folders: list[Path], components: str, keypoint_stage: bool = 
     for folder in folders:
         rig = calibrated(load_rig(folder / "rig.json"))
         pairs = find_pairs(folder)[: 4 if quick else None]
-        for detector in detectors.values():
-            measure_pairs(rig, pairs, detector, config=config, progress=False)  # every padded shape compiled
+        measure_pairs(rig, pairs, detectors["sequential"], config=config, progress=False)  # every padded shape compiled
+        alone += networks_alone(detectors["lanes"], rig, pairs, config)  # its recording run warms the lanes' sessions up
         for mode, detector in detectors.items():
             begin = time.perf_counter()
             measure_pairs(rig, pairs, detector, config=config, timer=timers[mode], progress=False)
             wall[mode] += time.perf_counter() - begin
-        alone += networks_alone(detectors["lanes"], rig, pairs, config)
         n_pairs += len(pairs)
     one_by_one = timers["sequential"]
     network = sum(one_by_one.seconds.get(stage, 0.0) for stage in NETWORK_STAGES)

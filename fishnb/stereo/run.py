@@ -147,11 +147,15 @@ class OnnxDetector:
         from fishnb.detect.topdown import load_keypoint_model
 
         providers = providers or default_providers()
-        self.lanes, session_threads = lane_plan.plan(providers[0], lanes, threads)
-        self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality, threads=session_threads)
-        if providers[0] != lane_plan.CPU and not on_gpu(self.model.session):  # the accelerator did not start: lanes of the CPU
-            self.lanes, session_threads = lane_plan.plan(lane_plan.CPU, lanes, threads)
+
+        def open_detector(provider: str):
+            self.lanes, session_threads = lane_plan.plan(provider, lanes, threads)
             self.model = load_detector(model_path or SHIPPED_MODEL, providers, allow_without_quality=allow_without_quality, threads=session_threads)
+            return session_threads
+
+        session_threads = open_detector(providers[0])
+        if providers[0] != lane_plan.CPU and not on_gpu(self.model.session):  # the accelerator did not start: lanes of the CPU
+            session_threads = open_detector(lane_plan.CPU)
         self.keypoint_model = load_keypoint_model(keypoint_model, providers, session_threads) if keypoint_model is not False else None
         self.conf, self.iou = conf, iou
 

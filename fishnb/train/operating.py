@@ -173,5 +173,6 @@ def main(argv=None) -> int:
     model = args.model and Path(args.model)
     return run_script(p.prog, lambda: f"{args.out}: {json.dumps(fit_operating_point(Path(args.keypoint_model), args.data, Path(args.out), model, args.keep, args.low_recall, progress=True))}")
 
+
 if __name__ == "__main__":
     raise SystemExit(main())
